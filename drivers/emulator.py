@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import random
+import select
 import sys
 import time
 import tty
@@ -118,26 +119,20 @@ class DeviceEmulator:
         return self.path
 
     def serve(self, duration_s: float | None = None, stop=None) -> int:
-        """Tick at 1 kHz until vanish, ``duration_s`` or ``stop`` (an Event) is set."""
+        """Tick at 1 kHz until vanish, ``duration_s`` or ``stop`` (an Event) is set.
+
+        Event-driven: between plant ticks the emulator blocks on the pty until a command
+        arrives, a delayed answer falls due or the next tick comes, so a command is served
+        at once (the measurement is the state of the last tick, as on a DAQ) and no core is
+        burnt. Ticks fall on absolute deadlines from the start: a late wake-up is caught up
+        by stepping the missed ticks, the device clock does not drift.
+        """
         assert self.master >= 0, "open() first"
-        self._start = time.perf_counter()
+        start = self._start = time.perf_counter()
         tick = 0
         faults = self.faults
         while True:
             now = tick * TICK_S
-            deadline = self._start + now
-            # Between plant ticks, keep answering: a command is served at once, not at the
-            # next tick (the measurement is the state of the last tick, as on a DAQ). Polling
-            # yields instead of sleeping: on these VMs a process that sleeps in short naps was
-            # at times woken 100 ms late (its idle vCPU descheduled), which a device must not be.
-            while (clock := time.perf_counter()) < deadline:
-                if not self._frozen(clock - self._start):
-                    self._read_commands(clock - self._start)
-                    self._flush_answers(clock - self._start)
-                if self._armed:
-                    os.sched_yield()
-                else:  # no host exchanging samples: no deadline to keep, no core to burn
-                    time.sleep(max(0.0, deadline - clock))
             if faults.vanish_at is not None and now >= faults.vanish_at:
                 self.log(now, "vanish: closing the device (fault injection)")
                 os.close(self.master)
@@ -157,15 +152,35 @@ class DeviceEmulator:
             self._watchdog(now)
             self._step()
             tick += 1
+            self._wait(start, start + tick * TICK_S)
 
-    @property
-    def _armed(self) -> bool:
-        """Configured by a host and exchanging samples (not latched at 0 V)."""
-        return self.watchdog_s is not None and not (self.watchdog_tripped or self.estopped)
+    def _wait(self, start: float, deadline: float) -> None:
+        """Serve commands and due answers until ``deadline`` (perf_counter), blocking between."""
+        while (clock := time.perf_counter()) < deadline:
+            now = clock - start
+            thaw = self._thaw_at(now)
+            wake = deadline
+            if thaw is not None:  # deaf while frozen: wait for the thaw (or the tick) only
+                wake = min(wake, start + thaw)
+            elif self._pending:
+                wake = min(wake, start + self._pending[0][0])
+            watched = [] if thaw is not None else [self.master]
+            ready, _, _ = select.select(watched, [], [], max(0.0, wake - clock))
+            now = time.perf_counter() - start
+            if not self._frozen(now):
+                if ready:
+                    self._read_commands(now)
+                self._flush_answers(now)
 
     def _frozen(self, now: float) -> bool:
+        return self._thaw_at(now) is not None
+
+    def _thaw_at(self, now: float) -> float | None:
+        """When a freeze in force at ``now`` ends [s since start]; None when not frozen."""
         f = self.faults
-        return f.freeze_at is not None and f.freeze_at <= now < f.freeze_at + f.freeze_for
+        if f.freeze_at is not None and f.freeze_at <= now < f.freeze_at + f.freeze_for:
+            return f.freeze_at + f.freeze_for
+        return None
 
     # -- device behaviour -------------------------------------------------------------------
     def _read_commands(self, now: float) -> None:

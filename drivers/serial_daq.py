@@ -12,7 +12,7 @@ the sample is taken; a device that disappears is a DriverError.
 from __future__ import annotations
 
 import math
-import os
+import select
 import time
 
 import serial
@@ -85,6 +85,7 @@ class SerialDriver:
             self._serial = serial.Serial(port, baudrate=baudrate, timeout=0, write_timeout=0.1)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise DriverError(f"cannot open serial port {port}: {exc}") from None
+        self._fd = self._serial.fileno()
         self._handshake_timeout_s = handshake_timeout_s
         self._configured = False
         try:
@@ -119,22 +120,31 @@ class SerialDriver:
         return (seq - self._first_seq) & mask <= (self._awaited - self._first_seq) & mask
 
     def _receive(self, deadline: float):
-        """Messages arriving until ``deadline`` (perf_counter) or the first batch."""
+        """Messages arriving until ``deadline`` (perf_counter) or the first batch.
+
+        Blocks on the port's file descriptor with the time left as the timeout: no spinning,
+        so the device (or its emulator) keeps a core to answer on.
+        """
         ser = self._serial
         while True:
             try:
-                waiting = ser.in_waiting
-                data = ser.read(waiting or 1)
+                data = ser.read(ser.in_waiting or 1)  # non-blocking: the port has timeout=0
             except (serial.SerialException, OSError) as exc:
                 raise DriverError(f"serial device {self.port} vanished ({exc})") from None
             if data:
                 msgs = self._reader.feed(data)
                 if msgs:
                     return msgs
-            elif time.perf_counter() >= deadline:
+                continue  # part of a frame: the rest is on its way
+            remaining = deadline - time.perf_counter()
+            if remaining <= 0.0:
                 return []
-            else:
-                os.sched_yield()  # not a nap: a napping process was at times woken 100 ms late
+            try:
+                ready, _, _ = select.select([self._fd], [], [], remaining)
+            except (OSError, ValueError) as exc:
+                raise DriverError(f"serial device {self.port} vanished ({exc})") from None
+            if not ready:
+                return []
 
     def _await(self, kind, timeout_s: float, what: str):
         deadline = time.perf_counter() + timeout_s

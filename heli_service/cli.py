@@ -45,6 +45,11 @@ def say_error(message: str) -> None:
     print(f"error: {message}", file=sys.stderr, flush=True)
 
 
+def say_note(message: str) -> None:
+    """One line the user should know about while the command goes on."""
+    print(f"note: {message}", file=sys.stderr, flush=True)
+
+
 def _print_version(value: bool) -> None:
     if value:
         from heli_service import __version__
@@ -175,7 +180,7 @@ def execute(
             Recorder(
                 record,
                 flush_interval_s=cfg.recording.flush_interval_s,
-                background=cfg.run.realtime or cfg.plant.kind != "sim",
+                background=cfg.realtime,
                 stream_urls=stream_urls,
             )
         )
@@ -196,7 +201,9 @@ def execute(
         def report(done: int, total: int) -> None:
             progress.update(task, completed=done, total=total)
 
-        return run_experiment(cfg, taps=taps, control=control, progress=report, info=info)
+        return run_experiment(
+            cfg, taps=taps, control=control, progress=report, info=info, notice=say_note
+        )
 
 
 # -- options shared by the commands that run experiments ------------------------------------
@@ -329,29 +336,34 @@ def run(
         live, sinks = _start_live_view(web, view_port, view_grpc_port)
     try:
         result = execute(cfg, record=record, show_progress=not as_json, stream_urls=sinks)
+        print_result(result, as_json)
         if live is not None:
             _serve_until_interrupted(live)
     finally:
         if live is not None:
             live.stop()
+    _finish(result)
+
+
+def print_result(result: RunResult, as_json: bool) -> None:
+    """The end of a run: its metrics table and figures, or the result as JSON."""
     if as_json:
         out.print_json(json.dumps(_result_json(result)))
-    else:
-        out.print(metrics_table(result.metrics, f"run {result.info.run_id} — {result.status}"))
-        speed = len(result.samples) / result.wall_s if result.wall_s > 0 else float("inf")
+        return
+    out.print(metrics_table(result.metrics, f"run {result.info.run_id} — {result.status}"))
+    speed = len(result.samples) / result.wall_s if result.wall_s > 0 else float("inf")
+    out.print(
+        f"{len(result.samples)} samples in {result.wall_s:.2f} s ({speed:,.0f} samples/s), "
+        f"deadline misses {result.deadline_misses}"
+    )
+    if result.realtime:
+        late = result.lateness()
         out.print(
-            f"{len(result.samples)} samples in {result.wall_s:.2f} s ({speed:,.0f} samples/s), "
-            f"deadline misses {result.deadline_misses}"
+            f"loop lateness p50 {late['p50_s'] * 1e6:.0f} µs, p99 {late['p99_s'] * 1e6:.0f} µs, "
+            f"max {late['max_s'] * 1e6:.0f} µs"
         )
-        if cfg.run.realtime or cfg.plant.kind != "sim":
-            late = result.lateness()
-            out.print(
-                f"loop lateness p50 {late['p50_s'] * 1e6:.0f} µs, p99 {late['p99_s'] * 1e6:.0f} µs, "
-                f"max {late['max_s'] * 1e6:.0f} µs"
-            )
-        if result.recording_path:
-            out.print(f"recording: {result.recording_path}")
-    _finish(result)
+    if result.recording_path:
+        out.print(f"recording: {result.recording_path}")
 
 
 def _start_live_view(web: bool, web_port: int, grpc_port: int):
@@ -567,6 +579,7 @@ def serve(
         connect=connect or service_cfg.connect,
         zenoh_config_file=zenoh_file,
         config_file=config_file,
+        log=lambda line: print(f"heli serve: {line}", flush=True),
     )
 
     def handle(signum: int, _frame: object) -> None:

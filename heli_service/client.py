@@ -8,9 +8,11 @@ from __future__ import annotations
 
 import json
 import os
+import queue
 import re
 import socket
 import time
+from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -24,6 +26,7 @@ from heli_service.telemetry import (
     alive_key,
     cmd_key,
     decode_state,
+    event_key,
     open_session,
     operator_key,
     schema_key,
@@ -149,23 +152,40 @@ def fetch_schema(session: zenoh.Session, rig: str, timeout_s: float) -> dict[str
     return query_json(session, schema_key(rig), None, timeout_s)
 
 
+#: Run states a monitor shows: the service's ``status`` states and the outcomes of a run.
+ENDED = ("completed", "stopped", "estopped", "tripped", "fault", "interrupted", "failed")
+
+
 @dataclass
 class MonitorStats:
-    """What the live view shows besides the latest sample."""
+    """What the live view shows besides the latest sample; the counters are per run."""
 
-    received: int = 0
-    gaps: int = 0  #: jumps in the step sequence within a run
+    received: int = 0  #: samples of the current run
+    gaps: int = 0  #: jumps in the step sequence within the run
     missing: int = 0  #: samples skipped by those jumps
     run_id: str = ""
     last_step: int | None = None
+    total: int = 0  #: samples of every run since the monitor started
+    state: str = "connecting"  #: connecting, waiting, idle, starting, running, or how the run ended
+    reason: str = ""  #: why it ended (or what is awaited)
     started: float = field(default_factory=time.monotonic)
-    window: list[float] = field(default_factory=list)  #: receive times of the last second
+    window: deque[float] = field(default_factory=deque)  #: receive times of the last second
+
+    def new_run(self, run_id: str) -> None:
+        """A run began: its counters start from zero."""
+        self.run_id, self.last_step = run_id, None
+        self.received = self.gaps = self.missing = 0
+        self.window.clear()
 
     def add(self, run_id: str, step: int) -> None:
         now = time.monotonic()
-        self.received += 1
         if run_id != self.run_id:
-            self.run_id, self.last_step = run_id, None
+            self.new_run(run_id)
+            self.state, self.reason = "running", ""
+        elif self.state not in ENDED:  # samples flow: the run is on, whatever was heard before
+            self.state, self.reason = "running", ""
+        self.received += 1
+        self.total += 1
         if self.last_step is not None and step > self.last_step + 1:
             self.gaps += 1
             self.missing += step - self.last_step - 1
@@ -173,11 +193,33 @@ class MonitorStats:
         self.window.append(now)
         cutoff = now - 1.0
         while self.window and self.window[0] < cutoff:
-            self.window.pop(0)
+            self.window.popleft()
+
+    def on_event(self, event: dict[str, Any]) -> bool:
+        """Take a run event (``run_started`` / ``run_stopped``); True if the state changed."""
+        kind = event.get("kind")
+        if kind == "run_started":
+            self.new_run(str(event.get("run_id", "")))
+            self.state, self.reason = "running", ""
+            return True
+        if kind == "run_stopped":
+            self.state = str(event.get("status", "stopped"))
+            self.reason = str(event.get("reason", ""))
+            return True
+        return False
 
     @property
     def rate_hz(self) -> float:
         return float(len(self.window))
+
+    def describe(self, rig: str) -> str:
+        """One line: the rig's run state, with the run id and the reason where there is one."""
+        text = f"{rig}: {self.state}"
+        if self.run_id and self.state not in ("connecting", "waiting"):
+            text += f" {self.run_id}"
+        if self.reason:
+            text += f" ({self.reason})"
+        return text
 
 
 def monitor(
@@ -188,43 +230,146 @@ def monitor(
     timeout_s: float | None = None,
     on_idle: Callable[[MonitorStats], None] | None = None,
     on_ready: Callable[[], None] | None = None,
+    on_state: Callable[[MonitorStats], None] | None = None,
     schema_timeout_s: float = 5.0,
+    retry_s: float = 0.5,
+    idle_every_s: float = 0.1,
 ) -> MonitorStats:
-    """Subscribe to the rig's state and call ``on_sample`` for each decoded sample.
+    """Subscribe to the rig's state and events; call ``on_sample`` for each decoded sample.
 
-    Stops after ``count`` samples, or when no sample came for ``timeout_s`` seconds (then it
-    raises CommandError if none came at all), or on Ctrl-C.
+    Waits (``on_state`` with state "waiting") for a service that is not up yet, or that went
+    away, and carries on when it comes. Follows the run state from the service's events
+    (``on_state`` at each transition) and resets the counters per run. Stops after ``count``
+    samples, or when nothing came for ``timeout_s`` seconds (CommandError if no sample came
+    at all), or on Ctrl-C.
     """
     stats = MonitorStats()
-    with client_session(endpoint, "heli monitor") as session:
-        layout = fetch_schema(session, endpoint.rig, schema_timeout_s)
-        subscriber = session.declare_subscriber(
-            state_key(endpoint.rig), zenoh.handlers.FifoChannel(100_000)
+    give_up = None if timeout_s is None else time.monotonic() + timeout_s
+
+    def state(name: str, reason: str = "") -> None:
+        if (stats.state, stats.reason) != (name, reason):
+            stats.state, stats.reason = name, reason
+            if on_state is not None:
+                on_state(stats)
+
+    where = f"rig {endpoint.rig} at {endpoint.connect}"
+    session = None
+    while session is None:
+        try:
+            session = open_session(
+                zenoh_config(
+                    mode="client",
+                    connect=endpoint.connect,
+                    config_file=endpoint.zenoh_config_file,
+                    user=endpoint.user,
+                    password=endpoint.password,
+                ),
+                f"heli monitor (connecting to {endpoint.connect})",
+            )
+        except HeliError as exc:
+            if "connect" not in str(exc):  # a bad config or credentials: waiting will not help
+                raise
+            if give_up is not None and time.monotonic() >= give_up:
+                raise CommandError(
+                    f"{where} did not come up within {timeout_s:g} s (is `heli serve` running?)"
+                ) from None
+            state("waiting", f"waiting for {where} …")
+            time.sleep(retry_s)
+    inbox: queue.SimpleQueue = queue.SimpleQueue()
+    try:
+        alive = session.liveliness().declare_subscriber(
+            alive_key(endpoint.rig), lambda s: inbox.put(("alive", s)), history=True
+        )
+        events = session.declare_subscriber(
+            event_key(endpoint.rig, "*"), lambda s: inbox.put(("event", s))
         )
         try:
-            if on_ready is not None:
-                on_ready()
-            last_seen = time.monotonic()
-            while count is None or stats.received < count:
-                sample = subscriber.try_recv()
-                if sample is None:
-                    if on_idle is not None:
-                        on_idle(stats)
-                    if timeout_s is not None and time.monotonic() - last_seen > timeout_s:
-                        if stats.received == 0:
-                            raise CommandError(
-                                f"no samples on {state_key(endpoint.rig)} within {timeout_s:g} s "
-                                "(is a run in progress?)"
-                            )
-                        break
-                    time.sleep(0.002)
-                    continue
+            layout = _wait_for_service(session, endpoint, inbox, give_up, state, where)
+            samples = session.declare_subscriber(
+                state_key(endpoint.rig), lambda s: inbox.put(("state", s))
+            )
+            try:
+                if on_ready is not None:
+                    on_ready()
+                state("idle")
+                session.get(
+                    cmd_key(endpoint.rig, "status"),
+                    lambda reply: inbox.put(("status", reply)),
+                    timeout=schema_timeout_s,
+                )
                 last_seen = time.monotonic()
-                values = decode_state(sample.payload.to_bytes(), layout)
-                run_id = sample.attachment.to_string() if sample.attachment is not None else ""
-                stats.add(run_id, int(values["step"]))
-                values["run_id"] = run_id  # type: ignore[assignment]
-                on_sample(values, stats)
+                while count is None or stats.total < count:
+                    try:
+                        what, sample = inbox.get(timeout=idle_every_s)
+                    except queue.Empty:
+                        if on_idle is not None:
+                            on_idle(stats)
+                        if timeout_s is not None and time.monotonic() - last_seen > timeout_s:
+                            if stats.total == 0:
+                                raise CommandError(
+                                    f"no samples on {state_key(endpoint.rig)} within "
+                                    f"{timeout_s:g} s (is a run in progress?)"
+                                ) from None
+                            break
+                        continue
+                    if what == "alive":
+                        if sample.kind == zenoh.SampleKind.DELETE:
+                            state("waiting", f"the service went away; waiting for {where} …")
+                        else:
+                            state("idle")
+                        continue
+                    if what == "status":
+                        if _status_reply(sample, stats) and stats.state == "idle":
+                            state("running")
+                        continue
+                    if what == "event":
+                        if stats.on_event(json.loads(sample.payload.to_bytes())) and on_state:
+                            on_state(stats)
+                        continue
+                    last_seen = time.monotonic()
+                    values = decode_state(sample.payload.to_bytes(), layout)
+                    run_id = sample.attachment.to_string() if sample.attachment is not None else ""
+                    before = stats.state
+                    stats.add(run_id, int(values["step"]))
+                    if stats.state != before and on_state is not None:
+                        on_state(stats)
+                    values["run_id"] = run_id  # type: ignore[assignment]
+                    on_sample(values, stats)
+            finally:
+                samples.undeclare()
         finally:
-            subscriber.undeclare()
+            events.undeclare()
+            alive.undeclare()
+    finally:
+        session.close()
     return stats
+
+
+def _wait_for_service(session, endpoint: Endpoint, inbox, give_up, state, where: str):
+    """Block until the rig's service token is there, then fetch its state layout."""
+    while True:
+        try:
+            what, sample = inbox.get(timeout=0.5)
+        except queue.Empty:
+            what = sample = None
+        if what == "alive" and sample.kind == zenoh.SampleKind.PUT:
+            return fetch_schema(session, endpoint.rig, 5.0)
+        if give_up is not None and time.monotonic() >= give_up:
+            raise CommandError(f"no heli service for {where} (is `heli serve` running?)")
+        state("waiting", f"waiting for {where} …")
+
+
+def _status_reply(reply: zenoh.Reply, stats: MonitorStats) -> bool:
+    """The service's answer to ``status`` as the monitor joins; True if it says a run is on.
+
+    Asked without waiting: a monitor the access list does not let ask gets no answer, and the
+    events and samples tell it the state instead.
+    """
+    if reply.ok is None:
+        return False
+    status = json.loads(reply.ok.payload.to_bytes())
+    if status.get("state") in ("running", "starting") and status.get("run_id"):
+        if status["run_id"] != stats.run_id:
+            stats.new_run(status["run_id"])
+        return True
+    return False

@@ -281,10 +281,15 @@ class RunConfig(_Section):
     global_ppc: bool = True
     x0: tuple[Finite, Finite, Finite, Finite] = (0.2, 0.2, 0.2, 0.2)
     realtime: bool = False
-    #: real time: busy-wait this long before each deadline instead of sleeping [s]. Spinning
-    #: the whole period keeps one core busy but measured p99 lateness ~2 µs, against ~100 µs
-    #: and more with a 150 µs spin (the CPU idles, caches go cold, wake-ups are late).
-    spin_s: Annotated[float, Field(ge=0, le=0.1, allow_inf_nan=False)] = 1e-3
+    #: real time: the loop sleeps to each deadline and busy-waits only this last stretch
+    #: [s], which covers the usual wake-up latency (~50-100 µs here). Keep it well under the
+    #: period: a loop that spins most of it is a busy process, and two of those on a 2-vCPU
+    #: VM get ~100 ms stalls from the hypervisor (DESIGN §12).
+    spin_s: Annotated[float, Field(ge=0, le=0.1, allow_inf_nan=False)] = 1e-4
+    #: real time: 1-99 runs the loop's thread SCHED_FIFO at this priority with memory locked
+    #: (needs root or CAP_SYS_NICE / CAP_IPC_LOCK; without, one line says so and the run goes
+    #: on); 0 = normal scheduling
+    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 0
     settle_s: NonNegative = 2.0  #: metrics are also reported from this time on
 
 
@@ -308,6 +313,11 @@ class Config(_Section):
     safety: SafetyConfig = SafetyConfig()
     recording: RecordingConfig = RecordingConfig()
     service: ServiceConfig = ServiceConfig()
+
+    @property
+    def realtime(self) -> bool:
+        """Paced to the wall clock: asked for (``run.realtime``), and always on hardware."""
+        return self.run.realtime or self.plant.kind in HARDWARE_PLANTS
 
 
 def describe(err: ValidationError, noun: str = "key") -> str:

@@ -15,6 +15,7 @@ import time
 import uuid
 from collections import deque
 from collections.abc import Callable, Sequence
+from contextlib import ExitStack
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any, Protocol
@@ -29,6 +30,7 @@ from heli_service.config import Config
 from heli_service.core.controller import AdaptiveController
 from heli_service.core.metrics import run_metrics
 from heli_service.errors import ConfigError, DriverError, SafetyTrip
+from heli_service.realtime import Pacer, realtime_thread
 from heli_service.signals import COLUMN, WIDTH
 
 REALTIME_SWITCH_INTERVAL_S = 100e-6
@@ -93,6 +95,11 @@ class RunResult:
     def column(self, name: str) -> np.ndarray:
         """One signal by name (see :mod:`heli_service.signals`)."""
         return self.samples[:, COLUMN[name]]
+
+    @property
+    def realtime(self) -> bool:
+        """The run was paced to the wall clock (lateness and deadline misses mean something)."""
+        return self.info.config.realtime
 
     def lateness(self) -> dict[str, float]:
         """Loop lateness p50 / p99 / max [s] (0 for runs not paced to the wall clock)."""
@@ -291,6 +298,7 @@ def run_experiment(
     control: RunControl | None = None,
     progress: Callable[[int, int], None] | None = None,
     info: RunInfo | None = None,
+    notice: Callable[[str], None] | None = None,
 ) -> RunResult:
     """Run one experiment to its end (or until stopped) and return its result.
 
@@ -306,6 +314,9 @@ def run_experiment(
         Stop / e-stop requests from other threads (signals, service commands).
     progress:
         Called as ``progress(done, total)`` every few hundred samples.
+    notice:
+        Called with one line for what the user should know before the run goes on (a real-
+        time priority that was refused); the line is also an event of the run.
     """
     check_start(cfg)
     control = control or RunControl()
@@ -314,7 +325,7 @@ def run_experiment(
     info = info or new_run_info(cfg, driver.kind)
     period = 1.0 / cfg.run.rate_hz
     total = round(cfg.run.duration_s * cfg.run.rate_hz)
-    realtime = cfg.run.realtime or cfg.plant.kind != "sim"  # hardware runs on the wall clock
+    realtime = cfg.realtime
     # Taps get blocks of rows: in real time every 1/5 s (live viewers); as fast as possible
     # once per second of wall time (or at the end), because sending while the loop runs makes
     # the recorder's threads slow the loop down (measured: ~20 → ~40 µs per sample at times).
@@ -324,7 +335,6 @@ def run_experiment(
     controller = AdaptiveController(cfg.controller.build(cfg.run.global_ppc, cfg.run.seed), period)
     reference = cfg.reference.build()
     supervisor = _Supervisor(cfg)
-    spin_s = cfg.run.spin_s
     rows = np.empty((total, WIDTH))
     events: list[Event] = []
     funnel_counts = [0, 0]
@@ -349,32 +359,36 @@ def run_experiment(
             driver.close()
         raise
     sample_taps = [tap.on_sample for tap in taps if hasattr(tap, "on_sample")]
-    emit(0, 0.0, "run_started", f"run {info.run_id} started ({info.variant}, {info.plant_kind})")
+    emit(
+        0,
+        0.0,
+        "run_started",
+        f"run {info.run_id} started ({info.variant}, {info.plant_kind})",
+        variant=info.variant,
+        plant=info.plant_kind,
+        duration_s=cfg.run.duration_s,
+        rate_hz=cfg.run.rate_hz,
+    )
 
     perf = time.perf_counter
-    sleep = time.sleep
     switch_interval = sys.getswitchinterval()
+    priority = ExitStack()
     if realtime:
         # A tap thread holding the GIL delays the loop by up to the switch interval (5 ms by
         # default); 100 µs bounds that stall at a fraction of a period.
         sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
-    wall_start = perf()
+        for note in priority.enter_context(realtime_thread(cfg.run.realtime_priority)):
+            emit(0, 0.0, "realtime", note)
+            if notice is not None:
+                notice(note)
+    pacer = Pacer(period, cfg.run.spin_s)
+    wall_start = pacer.start
     prev_start = wall_start
     t0: float | None = None
     progress_every = max(1, min(500, total // 100 or 1))
     try:
         for k in range(total):
-            lateness = 0.0
-            if realtime:
-                deadline = wall_start + k * period
-                remaining = deadline - perf()
-                if remaining > spin_s:
-                    # Sleep (releasing the GIL and the core), then spin the last stretch,
-                    # which covers the kernel's wake-up latency.
-                    sleep(remaining - spin_s)
-                while perf() < deadline:
-                    pass
-                lateness = perf() - deadline
+            lateness = pacer.wait(k) if realtime else 0.0
             estop = False
             if control.stopping:
                 if not control.estopped:
@@ -491,6 +505,7 @@ def run_experiment(
         status, reason = "interrupted", "interrupted (Ctrl-C)"
     finally:
         sys.setswitchinterval(switch_interval)
+        priority.close()
         try:
             driver.safe()
             if owns_driver:
@@ -512,6 +527,9 @@ def run_experiment(
                 "run_stopped",
                 f"run {info.run_id} ended: {status}" + (f" ({reason})" if reason else ""),
                 status=status,
+                reason=reason,
+                samples=done,
+                deadline_misses=misses,
             )
             metrics = run_metrics(
                 samples[:, COLUMN["time_s"]],

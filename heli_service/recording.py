@@ -314,6 +314,9 @@ class _WriterProcess:
             [sys.executable, "-m", "heli_service.recording", json.dumps(args)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
+            # Its own process group: a Ctrl-C at the terminal (or a signal to the run's group)
+            # goes to the run, which decides how it ends and then closes the recording.
+            process_group=0,
         )
         assert self.proc.stdin is not None and self.proc.stdout is not None
         line = self.proc.stdout.readline()
@@ -404,8 +407,16 @@ class _Writer:
 
 
 def _serve_stdin(args: dict) -> int:
-    """Body of the recorder process: write what stdin brings until "close" or end of file."""
+    """Body of the recorder process: write what stdin brings until "close" or end of file.
+
+    SIGINT and SIGTERM are ignored: the control process ends the run and then closes the
+    recording through stdin; if it dies, end of file closes the recording as it is.
+    """
+    import signal
     import sys
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
     from heli_service.signals import WIDTH
 

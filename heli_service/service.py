@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -131,8 +132,12 @@ class Service:
         connect: str | None = None,
         zenoh_config_file: Path | None = None,
         config_file: Path | None = None,
+        log: Callable[[str], None] | None = None,
     ) -> None:
         self.base = base
+        self.log = log or (
+            lambda line: None
+        )  #: one line per run transition (``heli serve`` prints it)
         self.config_file = config_file
         self.rig = rig
         self.listen = listen
@@ -316,12 +321,26 @@ class Service:
         from heli_service.recording import Recorder
 
         assert self.telemetry is not None
+        self.log(
+            f"run {info.run_id} started: {info.variant} on {info.plant_kind}, "
+            f"{cfg.run.duration_s:g} s at {cfg.run.rate_hz:g} Hz"
+            + (
+                f", attached to {self._current['operator']}"
+                if watch is not None and self._current
+                else ""
+            )
+        )
         result: RunResult | None = None
         error = ""
         try:
             recorder = Recorder(path, flush_interval_s=cfg.recording.flush_interval_s)
             result = run_experiment(
-                cfg, driver=driver, taps=[recorder, self.telemetry], control=control, info=info
+                cfg,
+                driver=driver,
+                taps=[recorder, self.telemetry],
+                control=control,
+                info=info,
+                notice=lambda line: self.log(f"run {info.run_id}: {line}"),
             )
         except Exception as exc:  # reported in status; the service goes on
             error = f"{type(exc).__name__}: {exc}"
@@ -330,18 +349,34 @@ class Service:
             if watch is not None:
                 watch.undeclare()
         stats = self._loop_stats()
+        last = {
+            "run_id": info.run_id,
+            "status": result.status if result else "failed",
+            "reason": (result.reason if result else error) or "",
+            "samples": len(result.samples) if result else 0,
+            "deadline_misses": result.deadline_misses if result else 0,
+            "recording": result.recording_path if result else None,
+            "loop": stats,
+        }
+        if result is None:  # the loop could not say so itself: monitors hear it from here
+            self.telemetry.publish_event(
+                info.run_id,
+                "run_stopped",
+                0,
+                0.0,
+                f"run {info.run_id} ended: failed ({error})",
+                {k: last[k] for k in ("status", "reason", "samples", "deadline_misses")},
+            )
         with self._lock:
-            self._last = {
-                "run_id": info.run_id,
-                "status": result.status if result else "failed",
-                "reason": (result.reason if result else error) or "",
-                "samples": len(result.samples) if result else 0,
-                "deadline_misses": result.deadline_misses if result else 0,
-                "recording": result.recording_path if result else None,
-                "loop": stats,
-            }
+            self._last = last
             self._control = None
             self._current = None
+        self.log(
+            f"run {info.run_id} {last['status']}"
+            + (f" ({last['reason']})" if last["reason"] else "")
+            + f": {last['samples']} samples, {last['deadline_misses']} deadline misses"
+            + (f", recording {last['recording']}" if last["recording"] else ", no recording")
+        )
 
     def _loop_stats(self) -> dict[str, Any]:
         assert self.telemetry is not None

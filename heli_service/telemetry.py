@@ -251,18 +251,34 @@ class Telemetry:
         pass
 
     def on_event(self, event) -> None:
+        self.publish_event(
+            self.run_id, event.kind, event.step, event.time_s, event.message, event.data
+        )
+
+    def publish_event(
+        self,
+        run_id: str,
+        kind: str,
+        step: int,
+        time_s: float,
+        message: str,
+        data: Mapping[str, Any] | None = None,
+    ) -> None:
+        """One event as JSON on ``heli/<rig>/event/<kind>`` (scalar ``data`` fields inline)."""
         body = {
-            "run_id": self.run_id,
-            "kind": event.kind,
-            "step": event.step,
-            "time_s": event.time_s,
-            "message": event.message,
-            **{k: v for k, v in event.data.items() if isinstance(v, str | int | float | bool)},
+            "run_id": run_id,
+            "kind": kind,
+            "step": step,
+            "time_s": time_s,
+            "message": message,
+            **{
+                k: v
+                for k, v in (data or {}).items()
+                if isinstance(v, str | int | float | bool) and k not in ("run_id", "kind")
+            },
         }
         self.session.put(
-            event_key(self.rig, event.kind),
-            json.dumps(body),
-            encoding=zenoh.Encoding.APPLICATION_JSON,
+            event_key(self.rig, kind), json.dumps(body), encoding=zenoh.Encoding.APPLICATION_JSON
         )
 
     def close(self, result) -> None:

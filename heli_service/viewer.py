@@ -342,6 +342,7 @@ def serve_web(
             stderr=subprocess.STDOUT,
             env=_server_env(),
             preexec_fn=_die_with_parent if _PRCTL is not None else None,
+            process_group=0,  # a Ctrl-C ends the run first; the viewer is stopped after it
         )
     except OSError as exc:
         raise HeliError(f"cannot start {exe} ({exc.strerror})") from None

@@ -1,0 +1,104 @@
+"""Pacing a loop to the wall clock on a small, shared machine (DESIGN §12).
+
+The loop waits for each sample's absolute deadline by *sleeping* and spins only a short tail
+(``run.spin_s``): on a 2-vCPU VM two busy processes make the hypervisor take the time back
+in ~100 ms slices, so the loop must never be a busy process itself. What a sleep costs
+instead is its wake-up latency; :func:`realtime_thread` shrinks it where it can (timer slack
+always, SCHED_FIFO and locked memory when asked for and allowed).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import sys
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+_PR_SET_TIMERSLACK = 29
+_PR_GET_TIMERSLACK = 30
+_MCL_CURRENT, _MCL_FUTURE = 1, 2
+
+
+def _load_libc():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        return ctypes.CDLL(None, use_errno=True)
+    except OSError:
+        return None
+
+
+#: libc (Linux only, else None): ``prctl`` and ``mlockall`` are not in the os module.
+LIBC = _load_libc()
+
+
+class Pacer:
+    """Deadlines ``start + k·period``: :meth:`wait` sleeps to ``spin_s`` before one, then spins.
+
+    Deadlines are absolute, so a late wake-up delays one sample and does not shift the rest.
+    """
+
+    def __init__(self, period_s: float, spin_s: float) -> None:
+        self.period_s = period_s
+        self.spin_s = spin_s
+        self.start = time.perf_counter()
+
+    def wait(self, k: int) -> float:
+        """Return at sample ``k``'s deadline (or at once if it has passed); its lateness [s]."""
+        perf = time.perf_counter
+        deadline = self.start + k * self.period_s
+        remaining = deadline - perf()
+        if remaining > self.spin_s:
+            time.sleep(remaining - self.spin_s)
+        while perf() < deadline:  # the tail only: spin_s ≪ period
+            pass
+        return perf() - deadline
+
+
+@contextmanager
+def realtime_thread(priority: int = 0) -> Iterator[list[str]]:
+    """Make the calling thread wake on time for the duration of the block; restore it after.
+
+    Always: 1 ns timer slack (the kernel otherwise adds up to 50 µs to every sleep). With
+    ``priority`` 1–99: SCHED_FIFO at that priority and all memory locked (no page faults
+    mid-sample), as lab control PCs run; where the process may not (it needs root or
+    CAP_SYS_NICE / CAP_IPC_LOCK), a note says so and the run goes on without. Yields the
+    list of those notes (empty when everything asked for was granted).
+    """
+    notes: list[str] = []
+    slack = LIBC.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0) if LIBC is not None else -1
+    if slack > 0:
+        LIBC.prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0)
+    policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
+    param = os.sched_getparam(0) if policy is not None else None
+    fifo = locked = False
+    if priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            fifo = True
+        except (AttributeError, OSError) as exc:
+            why = getattr(exc, "strerror", None) or exc
+            notes.append(
+                f"run.realtime_priority {priority}: SCHED_FIFO refused ({why}; "
+                "needs root or CAP_SYS_NICE); running at normal priority"
+            )
+        if LIBC is not None and LIBC.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+            locked = True
+        else:
+            err = ctypes.get_errno() if LIBC is not None else 0
+            notes.append(
+                f"run.realtime_priority {priority}: memory not locked "
+                f"({os.strerror(err) if err else 'mlockall unavailable'}; needs CAP_IPC_LOCK "
+                "or a higher memlock limit); running without"
+            )
+    try:
+        yield notes
+    finally:
+        if locked and LIBC is not None:
+            LIBC.munlockall()
+        if fifo and policy is not None and param is not None:
+            os.sched_setscheduler(0, policy, param)
+        if slack > 0 and LIBC is not None:
+            LIBC.prctl(_PR_SET_TIMERSLACK, slack, 0, 0, 0)
