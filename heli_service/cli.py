@@ -660,7 +660,11 @@ def monitor(
         float | None, typer.Option(help="Give up when no sample came for this long [s].")
     ] = None,
 ) -> None:
-    """Watch a rig live: angles, errors against the funnel, voltages, ‖Ŵ‖, rate and gaps."""
+    """Watch a rig live: run state, angles, errors against the funnel, voltages, ‖Ŵ‖, gaps.
+
+    Waits for a service that is not up yet (or went away). With --json, samples are JSON
+    lines on stdout and run-state changes are lines on stderr.
+    """
     from heli_service.client import monitor as run_monitor
     from heli_service.monitor_view import LiveView
 
@@ -677,14 +681,27 @@ def monitor(
         def ready() -> None:
             print(f"monitor: subscribed to heli/{endpoint.rig}/state", file=sys.stderr, flush=True)
 
-        run_monitor(endpoint, emit, count=count, timeout_s=timeout, on_ready=ready)
+        def state(stats) -> None:
+            print(f"monitor: {stats.describe(endpoint.rig)}", file=sys.stderr, flush=True)
+
+        try:
+            run_monitor(
+                endpoint, emit, count=count, timeout_s=timeout, on_ready=ready, on_state=state
+            )
+        except KeyboardInterrupt:
+            pass
         sys.stdout.flush()
         return
     view = LiveView(endpoint.rig, console=out)
     with view:
         try:
             stats = run_monitor(
-                endpoint, view.on_sample, count=count, timeout_s=timeout, on_idle=view.on_idle
+                endpoint,
+                view.on_sample,
+                count=count,
+                timeout_s=timeout,
+                on_idle=view.on_idle,
+                on_state=view.on_state,
             )
         except KeyboardInterrupt:
             return

@@ -195,18 +195,16 @@ class MonitorStats:
         while self.window and self.window[0] < cutoff:
             self.window.popleft()
 
-    def on_event(self, event: dict[str, Any]) -> bool:
-        """Take a run event (``run_started`` / ``run_stopped``); True if the state changed."""
+    def on_event(self, event: dict[str, Any]) -> None:
+        """Take a run event: ``run_started`` and ``run_stopped`` move the state."""
         kind = event.get("kind")
         if kind == "run_started":
-            self.new_run(str(event.get("run_id", "")))
+            if event.get("run_id") != self.run_id:
+                self.new_run(str(event.get("run_id", "")))
             self.state, self.reason = "running", ""
-            return True
-        if kind == "run_stopped":
+        elif kind == "run_stopped":
             self.state = str(event.get("status", "stopped"))
             self.reason = str(event.get("reason", ""))
-            return True
-        return False
 
     @property
     def rate_hz(self) -> float:
@@ -246,11 +244,18 @@ def monitor(
     stats = MonitorStats()
     give_up = None if timeout_s is None else time.monotonic() + timeout_s
 
-    def state(name: str, reason: str = "") -> None:
-        if (stats.state, stats.reason) != (name, reason):
-            stats.state, stats.reason = name, reason
+    shown = [""]
+
+    def changed() -> None:  # one call per change of what the state line says
+        line = stats.describe(endpoint.rig)
+        if line != shown[0]:
+            shown[0] = line
             if on_state is not None:
                 on_state(stats)
+
+    def state(name: str, reason: str = "") -> None:
+        stats.state, stats.reason = name, reason
+        changed()
 
     where = f"rig {endpoint.rig} at {endpoint.connect}"
     session = None
@@ -323,16 +328,14 @@ def monitor(
                             state("running")
                         continue
                     if what == "event":
-                        if stats.on_event(json.loads(sample.payload.to_bytes())) and on_state:
-                            on_state(stats)
+                        stats.on_event(json.loads(sample.payload.to_bytes()))
+                        changed()
                         continue
                     last_seen = time.monotonic()
                     values = decode_state(sample.payload.to_bytes(), layout)
                     run_id = sample.attachment.to_string() if sample.attachment is not None else ""
-                    before = stats.state
                     stats.add(run_id, int(values["step"]))
-                    if stats.state != before and on_state is not None:
-                        on_state(stats)
+                    changed()
                     values["run_id"] = run_id  # type: ignore[assignment]
                     on_sample(values, stats)
             finally:

@@ -377,7 +377,8 @@ def run_experiment(
         # A tap thread holding the GIL delays the loop by up to the switch interval (5 ms by
         # default); 100 µs bounds that stall at a fraction of a period.
         sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
-        for note in priority.enter_context(realtime_thread(cfg.run.realtime_priority)):
+        note = priority.enter_context(realtime_thread(cfg.run.realtime_priority))
+        if note:
             emit(0, 0.0, "realtime", note)
             if notice is not None:
                 notice(note)

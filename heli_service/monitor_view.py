@@ -48,10 +48,14 @@ class LiveView:
     def on_idle(self, stats: MonitorStats) -> None:
         self._draw(stats)
 
-    def _draw(self, stats: MonitorStats) -> None:
-        now = time.monotonic()
-        if now - self._last_draw >= REFRESH_S:
-            self._last_draw = now
+    def on_state(self, stats: MonitorStats) -> None:
+        """A run began or ended, or the service came or went: shown at once."""
+        self._draw(stats, now=True)
+
+    def _draw(self, stats: MonitorStats, now: bool = False) -> None:
+        clock = time.monotonic()
+        if now or clock - self._last_draw >= REFRESH_S:
+            self._last_draw = clock
             self.live.update(self._render(self._latest, stats), refresh=True)
 
     def _render(self, v: dict | None, stats: MonitorStats | None) -> Table:
@@ -59,6 +63,8 @@ class LiveView:
         table.add_column("")
         table.add_column("pitch", justify="right")
         table.add_column("yaw", justify="right")
+        if stats is not None:
+            table.add_row("state", escape(stats.describe(self.rig)), "")
         if v is None:
             table.add_row("waiting for samples…", "", "")
             return table

@@ -58,16 +58,16 @@ class Pacer:
 
 
 @contextmanager
-def realtime_thread(priority: int = 0) -> Iterator[list[str]]:
+def realtime_thread(priority: int = 0) -> Iterator[str]:
     """Make the calling thread wake on time for the duration of the block; restore it after.
 
     Always: 1 ns timer slack (the kernel otherwise adds up to 50 µs to every sleep). With
     ``priority`` 1–99: SCHED_FIFO at that priority and all memory locked (no page faults
-    mid-sample), as lab control PCs run; where the process may not (it needs root or
-    CAP_SYS_NICE / CAP_IPC_LOCK), a note says so and the run goes on without. Yields the
-    list of those notes (empty when everything asked for was granted).
+    mid-sample), as lab control PCs run. Where the process may not (it needs root, or
+    CAP_SYS_NICE and CAP_IPC_LOCK), the run goes on without: the block gets one line saying
+    what was refused, or "" when everything asked for was granted.
     """
-    notes: list[str] = []
+    refused: list[str] = []
     slack = LIBC.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0) if LIBC is not None else -1
     if slack > 0:
         LIBC.prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0)
@@ -79,22 +79,21 @@ def realtime_thread(priority: int = 0) -> Iterator[list[str]]:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
             fifo = True
         except (AttributeError, OSError) as exc:
-            why = getattr(exc, "strerror", None) or exc
-            notes.append(
-                f"run.realtime_priority {priority}: SCHED_FIFO refused ({why}; "
-                "needs root or CAP_SYS_NICE); running at normal priority"
-            )
+            refused.append(f"SCHED_FIFO ({getattr(exc, 'strerror', None) or exc})")
         if LIBC is not None and LIBC.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
             locked = True
         else:
             err = ctypes.get_errno() if LIBC is not None else 0
-            notes.append(
-                f"run.realtime_priority {priority}: memory not locked "
-                f"({os.strerror(err) if err else 'mlockall unavailable'}; needs CAP_IPC_LOCK "
-                "or a higher memlock limit); running without"
-            )
+            refused.append(f"locked memory ({os.strerror(err) if err else 'no mlockall'})")
+    note = (
+        f"run.realtime_priority {priority}: refused {' and '.join(refused)}; needs root or "
+        "CAP_SYS_NICE and CAP_IPC_LOCK; the run goes on "
+        + ("at normal priority" if not fifo else "with SCHED_FIFO only")
+        if refused
+        else ""
+    )
     try:
-        yield notes
+        yield note
     finally:
         if locked and LIBC is not None:
             LIBC.munlockall()

@@ -1,0 +1,210 @@
+"""Real time on a small machine (DESIGN §12): pacing, priority, and how a run ends on a signal.
+
+The signal tests start the real CLI in its own process group and signal the whole group, as
+a Ctrl-C at a terminal does: the run must end with exit 0, a whole recording and no traceback.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import shutil
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from conftest import heli_exe
+from test_serial import RELAXED, Emulator
+from test_viewer import free_ports
+
+from heli_service.readback import read_run
+from heli_service.realtime import LIBC, Pacer, realtime_thread
+from heli_service.viewer import rerun_executable
+
+PERIOD_S = 1e-3
+
+
+def test_deadlines_are_absolute_a_late_sample_does_not_shift_the_next():
+    pacer = Pacer(PERIOD_S, spin_s=50e-6)
+    for k in range(20):
+        pacer.wait(k)
+        assert time.perf_counter() >= pacer.start + k * PERIOD_S  # never early
+    time.sleep(0.005)  # the loop stalls 5 ms after sample 19
+    late = pacer.wait(20)  # due 4+ ms ago: returns at once, reporting how late it is
+    assert late >= 0.004
+    pacer.wait(30)
+    assert time.perf_counter() >= pacer.start + 30 * PERIOD_S
+
+
+def _timer_slack_ns() -> int:
+    return LIBC.prctl(30, 0, 0, 0, 0)  # PR_GET_TIMERSLACK
+
+
+@pytest.mark.skipif(LIBC is None, reason="timer slack and SCHED_FIFO are Linux facilities")
+def test_realtime_thread_sets_and_restores_slack_and_priority():
+    before = (os.sched_getscheduler(0), _timer_slack_ns())
+    with realtime_thread(0) as note:
+        assert note == "" and _timer_slack_ns() == 1
+        assert os.sched_getscheduler(0) == before[0]
+    assert (os.sched_getscheduler(0), _timer_slack_ns()) == before
+    if os.geteuid() != 0:
+        pytest.skip("SCHED_FIFO needs root here")
+    with realtime_thread(10) as note:
+        assert note == ""
+        assert os.sched_getscheduler(0) == os.SCHED_FIFO
+        assert os.sched_getparam(0).sched_priority == 10
+    assert (os.sched_getscheduler(0), _timer_slack_ns()) == before
+
+
+@pytest.mark.skipif(shutil.which("setpriv") is None, reason="needs util-linux's setpriv")
+def test_a_refused_priority_is_one_note_and_the_run_goes_on(tmp_path):
+    """Without CAP_SYS_NICE / CAP_IPC_LOCK (setpriv drops every capability, also root's) the
+    kernel refuses SCHED_FIFO and mlockall: one line says so and the run completes."""
+    done = subprocess.run(
+        ["setpriv", "--inh-caps=-all", "--bounding-set=-all", heli_exe(), "run", "--realtime",
+         "--duration", "1", "--no-record", "--config", str(RELAXED),
+         "--set", "run.realtime_priority=10"],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    notes = [line for line in done.stderr.splitlines() if line.strip()]
+    assert len(notes) == 1, done.stderr
+    assert notes[0].startswith("note: run.realtime_priority 10: refused SCHED_FIFO")
+    assert "locked memory" in notes[0] and "the run goes on at normal priority" in notes[0]
+    assert "1000 samples" in done.stdout
+
+
+# -- signals -----------------------------------------------------------------------------------
+class Group:
+    """A ``heli`` command in its own process group; stdout lines collected as they come."""
+
+    def __init__(self, *args: str, cwd: Path) -> None:
+        self.proc = subprocess.Popen(
+            [heli_exe(), *args],
+            cwd=cwd,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            start_new_session=True,
+            env={**os.environ, "COLUMNS": "120"},
+        )
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.stdout: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.stdout.append(line)
+            self.lines.put(line)
+
+    def wait_for(self, needle: str, timeout_s: float = 60.0) -> str:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                line = self.lines.get(timeout=0.5)
+            except queue.Empty:
+                assert self.proc.poll() is None, self.proc.stderr.read()
+                continue
+            if needle in line:
+                return line
+        raise AssertionError(f"{needle!r} never came: {''.join(self.stdout)}")
+
+    def interrupt(self) -> None:
+        """What Ctrl-C at a terminal does: SIGINT to every process of the group."""
+        os.killpg(self.proc.pid, signal.SIGINT)
+
+    def finish(self, timeout_s: float = 30.0) -> tuple[int, str]:
+        try:
+            code = self.proc.wait(timeout_s)
+        finally:
+            if self.proc.poll() is None:
+                os.killpg(self.proc.pid, signal.SIGKILL)
+                self.proc.wait(5)
+        assert self.proc.stderr is not None
+        return code, self.proc.stderr.read()
+
+
+def verified(path: Path) -> None:
+    """``rerun rrd verify`` accepts the file (footer included: it was closed whole)."""
+    done = subprocess.run(
+        [str(rerun_executable()), "rrd", "verify", str(path)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+
+
+def run_under_way(path: Path, timeout_s: float = 30.0) -> None:
+    """Until the run has been recording for 2 s (its ``.partial`` file exists meanwhile)."""
+    partial = path.with_name(path.name + ".partial")
+    deadline = time.monotonic() + timeout_s
+    while not partial.exists():
+        assert time.monotonic() < deadline, f"{partial} never appeared"
+        time.sleep(0.05)
+    time.sleep(2.0)
+
+
+def test_ctrl_c_ends_a_realtime_run_with_exit_0_and_a_whole_recording(tmp_path):
+    target = tmp_path / "rt.rrd"
+    run = Group(
+        "run", "--realtime", "--duration", "30", "--record", str(target), "--config",
+        str(RELAXED), cwd=tmp_path,
+    )  # fmt: skip
+    run_under_way(target)
+    run.interrupt()
+    code, err = run.finish()
+    assert code == 0, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+    assert "samples in" in "".join(run.stdout)  # the metrics were printed
+    verified(target)
+    recorded = read_run(target)
+    assert recorded.result["status"] == "stopped" and "SIGINT" in recorded.result["reason"]
+    assert 500 < len(recorded.samples) < 30_000
+
+
+def test_ctrl_c_ends_a_serial_run_with_0_v_and_a_whole_recording(tmp_path):
+    device = Emulator(tmp_path)
+    target = tmp_path / "serial.rrd"
+    try:
+        run = Group(
+            "run", "--plant", "serial", "--port", device.port, "--yes", "--duration", "30",
+            "--record", str(target), "--config", str(RELAXED), cwd=tmp_path,
+        )  # fmt: skip
+        run_under_way(target)
+        run.interrupt()
+        code, err = run.finish()
+    finally:
+        log = device.stop()
+    assert code == 0, err
+    assert "Traceback" not in err, err
+    verified(target)
+    recorded = read_run(target)
+    assert recorded.result["status"] == "stopped" and len(recorded.samples) > 500
+    assert "(e-stop)" in log  # the host zeroed the device on its way out
+    assert "(watchdog" not in log  # … itself, not by going silent
+
+
+def test_ctrl_c_of_a_live_viewed_run_prints_metrics_then_the_viewer_stops(tmp_path):
+    target = tmp_path / "live.rrd"
+    web, grpc = free_ports(2)
+    run = Group(
+        "run", "--view", "--web", "--realtime", "--duration", "30", "--record", str(target),
+        "--config", str(RELAXED), "--view-port", str(web), "--view-grpc-port", str(grpc),
+        cwd=tmp_path,
+    )  # fmt: skip
+    run.wait_for("web viewer: ")
+    run_under_way(target)
+    run.interrupt()  # the first Ctrl-C ends the run: the metrics come, the viewer stays
+    run.wait_for("samples in")
+    assert run.proc.poll() is None
+    verified(target)
+    run.interrupt()  # the second one stops the viewer
+    code, err = run.finish()
+    assert code == 0, err
+    assert "Traceback" not in err, err
+    assert read_run(target).result["status"] == "stopped"
