@@ -8,8 +8,12 @@ the run's own recording and the subscriber's count:
 * the cost of a telemetry put, p50 / p99 (target ≲ 50 µs p99), as the service measured it;
 * samples received by the subscriber against samples published (target: all).
 
-Run: ``.venv/bin/python benchmarks/bench_service.py [--duration 60]``. Information only: the
-script exits 0 whatever it measures.
+The run keeps the default deadline-miss budget (so "completed" means it held); ``--no-budget``
+lifts it to measure a run that would trip. ``--hog`` runs everything beside
+``python3 -c "while True: pass"``; ``--priority N`` asks for ``run.realtime_priority = N``.
+
+Run: ``.venv/bin/python benchmarks/bench_service.py [--duration 60] [--hog] [--priority 50]``.
+Information only: the script exits 0 whatever it measures.
 """
 
 from __future__ import annotations
@@ -45,7 +49,7 @@ def cmd(endpoint: str, op: str, *args: str) -> dict:
     return json.loads(done.stdout)
 
 
-def service_run(duration_s: float, folder: Path) -> dict:
+def service_run(duration_s: float, folder: Path, overrides: dict) -> dict:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     serve = subprocess.Popen(
         [HELI, "serve", "--listen", endpoint, "--recordings", str(folder)],
@@ -79,7 +83,7 @@ def service_run(duration_s: float, folder: Path) -> dict:
             "--duration",
             str(duration_s),
             "--body",
-            json.dumps({"overrides": {"safety.deadline_miss_budget": 10**9}}),
+            json.dumps({"overrides": overrides}),
         )
         received = sum(1 for _ in monitor.stdout)
         monitor.wait(30)
@@ -94,23 +98,39 @@ def service_run(duration_s: float, folder: Path) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="run length [s]")
+    parser.add_argument("--hog", action="store_true", help="beside a busy-looping process")
+    parser.add_argument("--priority", type=int, default=0, help="run.realtime_priority")
+    parser.add_argument("--no-budget", action="store_true", help="lift the deadline-miss budget")
     args = parser.parse_args()
     from heli_service.readback import read_run
 
+    overrides: dict = {"run.realtime_priority": args.priority}
+    if args.no_budget:
+        overrides["safety.deadline_miss_budget"] = 10**9
     print(
         f"heli serve benchmark: {args.duration:g} s at 1 kHz, {os.cpu_count()} CPUs, "
-        f"load avg {', '.join(f'{x:.2f}' for x in os.getloadavg())}"
+        f"load avg {', '.join(f'{x:.2f}' for x in os.getloadavg())}, "
+        f"{'beside a CPU hog' if args.hog else 'no other load'}, overrides {overrides}"
     )
-    with tempfile.TemporaryDirectory() as tmp:
-        out = service_run(args.duration, Path(tmp))
-        last = out["status"]["last_run"]
-        run = read_run(last["recording"])
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.hog else None
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = service_run(args.duration, Path(tmp), overrides)
+            last = out["status"]["last_run"]
+            run = read_run(last["recording"])
+    finally:
+        if hog is not None:
+            hog.kill()
+            hog.wait()
     lateness_us = run.column("lateness_s") * 1e6
     compute_us = run.column("compute_s") * 1e6
     n = len(run.samples)
     misses = last["deadline_misses"]
     p50, p99, p999 = np.percentile(lateness_us, [50, 99, 99.9])
-    print(f"  run {last['run_id']}: {last['status']}, {n} samples")
+    print(
+        f"  run {last['run_id']}: {last['status']}, {n} samples"
+        + (f" ({last['reason']})" if last["reason"] else "")
+    )
     print(
         f"  loop lateness   p50 {p50:7.1f} µs   p99 {p99:7.1f} µs   p99.9 {p999:7.1f} µs   max {lateness_us.max():8.1f} µs"
     )

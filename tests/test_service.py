@@ -8,11 +8,14 @@ from __future__ import annotations
 
 import json
 import os
+import queue
+import re
 import shutil
 import signal
 import socket
 import struct
 import subprocess
+import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
@@ -39,8 +42,14 @@ def free_port() -> int:
 class Server:
     """``heli serve`` as an operator starts it; stopped with SIGTERM."""
 
-    def __init__(self, recordings: Path, extra: list[str] = (), cwd: Path | None = None) -> None:
-        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+    def __init__(
+        self,
+        recordings: Path,
+        extra: list[str] = (),
+        cwd: Path | None = None,
+        endpoint: str | None = None,
+    ) -> None:
+        self.endpoint = endpoint or f"tcp/127.0.0.1:{free_port()}"
         self.recordings = recordings
         self.proc = subprocess.Popen(
             [
@@ -566,6 +575,118 @@ def test_monitor_live_view_renders_angles_funnel_and_rate(server):
     for needle in ("angle [rad]", "funnel ±I [rad]", "inside funnel", "‖Ŵ‖_F", "samples/s"):
         assert needle in out, needle
     assert "1500 samples received, 0 gaps" in out
+    assert "rig1: running 2" in out  # the run's state and id, from its events
+
+
+class JsonMonitor:
+    """``heli monitor --json`` in another process; its stderr lines (the run states) collected."""
+
+    def __init__(self, endpoint: str, *args: str) -> None:
+        self.proc = subprocess.Popen(
+            [heli_exe(), "monitor", "--connect", endpoint, "--json", *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.states: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        self.samples: list[str] = []  # read as they come: a full pipe would stall the monitor
+        self._readers = [
+            threading.Thread(target=self._read_states, daemon=True),
+            threading.Thread(target=self._read_samples, daemon=True),
+        ]
+        for reader in self._readers:
+            reader.start()
+
+    def _read_states(self) -> None:
+        for line in self.proc.stderr:
+            self.seen.append(line.rstrip())
+            self.states.put(line.rstrip())
+
+    def _read_samples(self) -> None:
+        self.samples.extend(self.proc.stdout)
+
+    def wait_for(self, needle: str, timeout: float = 30.0) -> str:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                line = self.states.get(timeout=0.5)
+            except queue.Empty:
+                continue
+            if needle in line:
+                return line
+        raise AssertionError(f"{needle!r} not among {self.seen}")
+
+    def finish(self, timeout: float = 30.0) -> tuple[int, list[str]]:
+        """Wait for the monitor to end (killed after ``timeout``): exit code, sample lines."""
+        try:
+            self.proc.wait(timeout=timeout)
+        finally:
+            if self.proc.poll() is None:
+                self.proc.kill()
+                self.proc.wait(5)
+        for reader in self._readers:
+            reader.join(5)
+        return self.proc.returncode, self.samples
+
+
+def test_a_monitor_started_before_the_service_waits_then_shows_the_run(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    watcher = JsonMonitor(endpoint, "--count", "1000", "--timeout", "60")
+    try:
+        waiting = watcher.wait_for("waiting")
+        assert waiting == f"monitor: rig1: waiting (waiting for rig rig1 at {endpoint} …)"
+        assert watcher.proc.poll() is None  # it waits; it does not give up
+        srv = Server(tmp_path / "rec", endpoint=endpoint)
+        try:
+            watcher.wait_for("monitor: rig1: idle")
+            with client(endpoint) as s:
+                started, err = ask(s, "start", {"duration_s": 1.0})
+                assert err is None
+                line = watcher.wait_for("running")
+                assert line == f"monitor: rig1: running {started['started']}"
+                code, samples = watcher.finish()
+                assert code == 0 and len(samples) == 1000
+                wait_idle(s)
+        finally:
+            srv.stop()
+    finally:
+        watcher.finish(5)
+
+
+def test_a_tripped_run_reaches_the_monitor_with_its_reason_and_the_service_log(tmp_path):
+    srv = Server(tmp_path / "rec")
+    watcher = JsonMonitor(srv.endpoint, "--timeout", "3")
+    try:
+        watcher.wait_for("monitor: rig1: idle")
+        with client(srv.endpoint) as s:
+            started, err = ask(  # yaw swung out at 8 rad/s: it leaves ±0.7 rad within 0.1 s
+                s,
+                "start",
+                {"x0": [0.2, 0.5, 0.0, 8.0], "overrides": {"safety.yaw_limit_rad": 0.7}},
+            )
+            assert err is None
+            run_id = started["started"]
+            line = watcher.wait_for("tripped")
+            assert line.startswith(f"monitor: rig1: tripped {run_id} (yaw ")
+            assert "left the envelope ±0.700 rad)" in line
+            assert wait_idle(s)["last_run"]["status"] == "tripped"
+            second, err = ask(s, "start", {"duration_s": 0.5})  # the counters start anew
+            assert err is None
+            watcher.wait_for(f"running {second['started']}")
+            watcher.wait_for(f"completed {second['started']}")
+            wait_idle(s)
+        code, samples = watcher.finish()
+        assert code == 0 and len(samples) > 500
+    finally:
+        code, _ = srv.stop()
+    log = srv.proc.stdout.read().splitlines()
+    assert code == 0
+    ours = [line for line in log if run_id in line]
+    assert ours[0].startswith(f"heli serve: run {run_id} started: ppc on sim, 20 s at 1000 Hz")
+    assert ours[1].startswith(f"heli serve: run {run_id} tripped (yaw ")
+    assert re.search(r"\): \d+ samples, \d+ deadline misses, recording \S+\.rrd$", ours[1])
+    assert any(f"run {second['started']} completed: 500 samples" in line for line in log)
 
 
 def _openssl(*args: str, cwd: Path) -> None:
