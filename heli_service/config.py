@@ -14,6 +14,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from drivers import serial_daq
 from drivers.base import VoltageLimits
 from drivers.sim import Realism
 from heli_service.core.controller import ControllerParams
@@ -131,9 +132,12 @@ class SerialConfig(_Section):
 
     port: str | None = None  #: e.g. /dev/ttyUSB0, or the path `heli emulator` prints
     baudrate: Annotated[int, Field(ge=1200)] = 1_000_000
-    watchdog_ms: Annotated[int, Field(ge=1, le=65535)] = 30  #: device zeroes outputs after this
-    stale_ms: Positive = 20.0  #: no valid measurement this long after a command: safe stop
-    retry_ms: Positive = 0.5  #: resend the last command when its answer is this late
+    #: the device zeroes its outputs after this long without a valid command (host gone)
+    watchdog_ms: Annotated[int, Field(ge=1, le=65535)] = serial_daq.WATCHDOG_MS
+    #: no valid measurement this long after a command: the host stops safely (device gone)
+    stale_ms: Positive = serial_daq.STALE_S * 1e3
+    #: resend the last command when its answer is this late (a lost or corrupted frame)
+    retry_ms: Positive = serial_daq.RETRY_S * 1e3
 
 
 class QuanserConfig(_Section):
@@ -254,9 +258,10 @@ class SafetyConfig(_Section):
 
     pitch_limit_rad: Positive = math.radians(50.0)
     yaw_limit_rad: Positive = 2.0 * math.pi
-    #: late samples allowed within any ``deadline_miss_window_s`` (real time only): isolated
-    #: misses of a shared machine pass, a stall or a sustained overload trips
-    deadline_miss_budget: Annotated[int, Field(ge=0)] = 50
+    #: late samples allowed within any ``deadline_miss_window_s`` (real time only): the
+    #: isolated misses of a shared machine pass (~0.3-2 % of samples on a 2-vCPU VM beside a
+    #: busy core), a stall of ~0.1 s or a loop that falls behind for good trips
+    deadline_miss_budget: Annotated[int, Field(ge=0)] = 100
     deadline_miss_window_s: Positive = 1.0  #: the sliding window of the budget [s]
 
 
@@ -285,7 +290,7 @@ class RunConfig(_Section):
     #: [s], which covers the usual wake-up latency (~50-100 µs here). Keep it well under the
     #: period: a loop that spins most of it is a busy process, and two of those on a 2-vCPU
     #: VM get ~100 ms stalls from the hypervisor (DESIGN §12).
-    spin_s: Annotated[float, Field(ge=0, le=0.1, allow_inf_nan=False)] = 1e-4
+    spin_s: Annotated[float, Field(ge=0, le=0.1, allow_inf_nan=False)] = 5e-5
     #: real time: 1-99 runs the loop's thread SCHED_FIFO at this priority with memory locked
     #: (needs root or CAP_SYS_NICE / CAP_IPC_LOCK; without, one line says so and the run goes
     #: on); 0 = normal scheduling

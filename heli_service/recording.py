@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import queue
 import threading
 import time
@@ -27,6 +28,7 @@ from heli_service.errors import RecordingError
 from heli_service.signals import COLUMN
 
 APPLICATION_ID = "heli_2dof"
+RECORDER_NICE = 10  #: niceness the recorder process adds to its own
 PARTIAL_SUFFIX = ".partial"
 
 #: Entity → (signal columns, series names, colours). ``bound_*`` columns expand to ±I(ω).
@@ -417,6 +419,9 @@ def _serve_stdin(args: dict) -> int:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # Below the control loop when both want a core: the recorder only has to keep up on
+    # average (its input waits in a pipe and a queue), the loop has a deadline every sample.
+    os.nice(RECORDER_NICE)
 
     from heli_service.signals import WIDTH
 

@@ -55,10 +55,10 @@ def test_the_window_counts_only_recent_misses():
 
 
 def test_a_stall_trips_a_safe_stop():
-    """60 ms without the loop at 1 kHz: ~60 late samples in a row, more than 50 in 1 s."""
-    result = run_experiment(realtime(2.0), taps=[StallingTap(0.06, every=10**9, at=500)])
+    """150 ms without the loop at 1 kHz: ~150 late samples in a row, more than 100 in 1 s."""
+    result = run_experiment(realtime(2.0), taps=[StallingTap(0.15, every=10**9, at=500)])
     assert result.status == "tripped"
-    assert "deadline misses within 1 s exceed the budget of 50" in result.reason
+    assert "deadline misses within 1 s exceed the budget of 100" in result.reason
     assert 500 < len(result.samples) < 700
 
 

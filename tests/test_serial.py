@@ -101,7 +101,7 @@ def test_tracks_over_the_pty_with_encoder_quantisation(emulator, tmp_path, cli_e
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
     assert np.abs(run.column("u_y")).max() <= 15.0  # the rig's yaw amplifier limit
     log = device.stop()
-    assert "configured: 1000 Hz, watchdog 30 ms" in log and "applied v_pitch=" in log
+    assert "configured: 1000 Hz, watchdog 100 ms" in log and "applied v_pitch=" in log
 
 
 def test_one_percent_corrupted_frames_are_rejected_and_the_run_continues(
@@ -139,7 +139,9 @@ def test_answers_slower_than_the_retry_interval_are_still_taken(emulator, tmp_pa
 
 
 def test_freeze_trips_the_host_and_the_device_watchdog_zeroes_outputs(emulator, tmp_path, cli_env):
-    device = emulator("--freeze-at", "3.5", "--freeze-for", "0.05")
+    device = emulator(
+        "--freeze-at", "3.5", "--freeze-for", "0.15"
+    )  # > stale 50 and watchdog 100 ms
     done, target = run_serial(device.port, tmp_path, cli_env)
     assert_one_line_error(done, "stale data")
     assert done.returncode == 1
@@ -150,7 +152,7 @@ def test_freeze_trips_the_host_and_the_device_watchdog_zeroes_outputs(emulator, 
         r"applied v_pitch=\s*\+0\.000 V v_yaw=\s*\+0\.000 V \(watchdog: no valid command for (\d+) ms\)",
         log,
     )
-    assert watchdog and 30 <= int(watchdog[0]) <= 33
+    assert watchdog and 100 <= int(watchdog[0]) <= 103
 
 
 def test_device_vanishing_mid_run(emulator, tmp_path, cli_env):
@@ -196,7 +198,7 @@ def test_host_killed_the_device_zeroes_within_its_watchdog(emulator, tmp_path, c
     watchdog = [ln for ln in lines if "(watchdog: no valid command for" in ln]
     assert len(watchdog) == 1
     silent_ms = int(re.search(r"for (\d+) ms", watchdog[0]).group(1))
-    assert 30 <= silent_ms <= 33  # zeroed within the 30 ms timeout (+ one 1 ms tick)
+    assert 100 <= silent_ms <= 103  # zeroed within the 100 ms timeout (+ one 1 ms tick)
 
 
 def test_hardware_needs_explicit_confirmation(emulator, tmp_path, cli_env):
