@@ -6,7 +6,8 @@ on the serial plant, recorded: loop lateness p50/p99/max, deadline misses, retri
 rejected frames, and the CPU time each process (host, emulator, recorder) used per second
 of run — none of them may be near a whole core (DESIGN §12: two busy processes on a 2-vCPU
 VM get ~100 ms stalls). ``--hog`` runs it all beside ``python3 -c "while True: pass"``;
-``--priority N`` runs the loop with ``run.realtime_priority = N``.
+``--priority N`` runs the loop with ``run.realtime_priority = N`` and the emulator with
+``--priority N``.
 Run: ``.venv/bin/python benchmarks/bench_serial.py [--duration 60] [--hog] [--priority 50]``.
 Information only: it exits 0 whatever it measures.
 """
@@ -29,9 +30,12 @@ HELI = str(Path(sys.executable).with_name("heli"))
 TICKS = os.sysconf("SC_CLK_TCK")
 
 
-def emulator() -> tuple[subprocess.Popen, str]:
+def emulator(priority: int) -> tuple[subprocess.Popen, str]:
     proc = subprocess.Popen(
-        [HELI, "emulator"], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+        [HELI, "emulator", "--priority", str(priority)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
+        text=True,
     )
     assert proc.stdout is not None
     return proc, proc.stdout.readline().strip()
@@ -104,7 +108,7 @@ def main() -> None:
         f", run.realtime_priority {args.priority}"
     )
     try:
-        proc, port = emulator()
+        proc, port = emulator(args.priority)
         try:
             trips = round_trips(port, args.exchanges) * 1e6
         finally:
@@ -115,7 +119,7 @@ def main() -> None:
             f"  p50 {np.percentile(trips, 50):7.1f} µs   p99 {np.percentile(trips, 99):7.1f} µs"
             f"   max {trips.max():8.1f} µs   over 20 ms (stale): {int((trips > 20e3).sum())}"
         )
-        proc, port = emulator()
+        proc, port = emulator(args.priority)
         with tempfile.TemporaryDirectory() as tmp:
             try:
                 cpu0 = (own_cpu_s(), cpu_s(proc.pid), children_cpu_s())

@@ -789,6 +789,14 @@ def emulator(
     duration: Annotated[float | None, typer.Option(help="Exit after this long [s].", min=0)] = None,
     seed: SeedOpt = None,
     config_file: ConfigOpt = None,
+    priority: Annotated[
+        int,
+        typer.Option(
+            help="SCHED_FIFO priority 1-99 for the device loop, as run.realtime_priority (0: off).",
+            min=0,
+            max=99,
+        ),
+    ] = 0,
 ) -> None:
     """Emulate the serial DAQ on a pseudo-terminal (its path is the first line on stdout).
 
@@ -804,9 +812,14 @@ def emulator(
         calibration=cfg.plant.calibration.build(),
         seed=seed or 0,
     )
+    from heli_service.realtime import realtime_thread
+
     print(device.open(), flush=True)
     stop = stop_on_signals()
-    code = device.serve(duration, stop=stop)
+    with realtime_thread(priority) as note:
+        if note:
+            say_note(note.replace("run.realtime_priority", "--priority"))
+        code = device.serve(duration, stop=stop)
     raise typer.Exit(code)
 
 
