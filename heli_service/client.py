@@ -278,7 +278,7 @@ def monitor(
                 raise CommandError(
                     f"{where} did not come up within {timeout_s:g} s (is `heli serve` running?)"
                 ) from None
-            state("waiting", f"waiting for {where} …")
+            state("waiting", f"no service at {endpoint.connect} yet")
             time.sleep(retry_s)
     inbox: queue.SimpleQueue = queue.SimpleQueue()
     try:
@@ -319,7 +319,7 @@ def monitor(
                         continue
                     if what == "alive":
                         if sample.kind == zenoh.SampleKind.DELETE:
-                            state("waiting", f"the service went away; waiting for {where} …")
+                            state("waiting", f"the service at {endpoint.connect} went away")
                         else:
                             state("idle")
                         continue
@@ -359,7 +359,7 @@ def _wait_for_service(session, endpoint: Endpoint, inbox, give_up, state, where:
             return fetch_schema(session, endpoint.rig, 5.0)
         if give_up is not None and time.monotonic() >= give_up:
             raise CommandError(f"no heli service for {where} (is `heli serve` running?)")
-        state("waiting", f"waiting for {where} …")
+        state("waiting", f"no service for {endpoint.rig} at {endpoint.connect} yet")
 
 
 def _status_reply(reply: zenoh.Reply, stats: MonitorStats) -> bool:

@@ -59,12 +59,11 @@ class LiveView:
             self.live.update(self._render(self._latest, stats), refresh=True)
 
     def _render(self, v: dict | None, stats: MonitorStats | None) -> Table:
-        table = Table(title=f"heli monitor — {self.rig}", title_justify="left", show_header=True)
+        title = stats.describe(self.rig) if stats is not None else self.rig
+        table = Table(title=f"heli monitor — {escape(title)}", title_justify="left", min_width=76)
         table.add_column("")
         table.add_column("pitch", justify="right")
         table.add_column("yaw", justify="right")
-        if stats is not None:
-            table.add_row("state", escape(stats.describe(self.rig)), "")
         if v is None:
             table.add_row("waiting for samples…", "", "")
             return table

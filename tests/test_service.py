@@ -575,7 +575,7 @@ def test_monitor_live_view_renders_angles_funnel_and_rate(server):
     for needle in ("angle [rad]", "funnel ±I [rad]", "inside funnel", "‖Ŵ‖_F", "samples/s"):
         assert needle in out, needle
     assert "1500 samples received, 0 gaps" in out
-    assert "rig1: running 2" in out  # the run's state and id, from its events
+    assert "heli monitor — rig1: running 2" in out  # the run's state and id, from its events
 
 
 class JsonMonitor:
@@ -635,7 +635,7 @@ def test_a_monitor_started_before_the_service_waits_then_shows_the_run(tmp_path)
     watcher = JsonMonitor(endpoint, "--count", "1000", "--timeout", "60")
     try:
         waiting = watcher.wait_for("waiting")
-        assert waiting == f"monitor: rig1: waiting (waiting for rig rig1 at {endpoint} …)"
+        assert waiting == f"monitor: rig1: waiting (no service at {endpoint} yet)"
         assert watcher.proc.poll() is None  # it waits; it does not give up
         srv = Server(tmp_path / "rec", endpoint=endpoint)
         try:
