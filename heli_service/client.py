@@ -50,17 +50,21 @@ class Endpoint:
     password: str | None = None
 
 
-@contextmanager
-def client_session(endpoint: Endpoint, what: str) -> Iterator[zenoh.Session]:
-    """A client session to the service's endpoint, closed on exit (errors as one line)."""
-    conf = zenoh_config(
+def client_config(endpoint: Endpoint) -> zenoh.Config:
+    """The Zenoh config of a client of ``endpoint`` (no scouting; auth and TLS as given)."""
+    return zenoh_config(
         mode="client",
         connect=endpoint.connect,
         config_file=endpoint.zenoh_config_file,
         user=endpoint.user,
         password=endpoint.password,
     )
-    session = open_session(conf, f"{what} (connecting to {endpoint.connect})")
+
+
+@contextmanager
+def client_session(endpoint: Endpoint, what: str) -> Iterator[zenoh.Session]:
+    """A client session to the service's endpoint, closed on exit (errors as one line)."""
+    session = open_session(client_config(endpoint), f"{what} (connecting to {endpoint.connect})")
     try:
         yield session
     finally:
@@ -213,7 +217,7 @@ class MonitorStats:
     def describe(self, rig: str) -> str:
         """One line: the rig's run state, with the run id and the reason where there is one."""
         text = f"{rig}: {self.state}"
-        if self.run_id and self.state not in ("connecting", "waiting"):
+        if self.run_id and (self.state == "running" or self.state in ENDED):
             text += f" {self.run_id}"
         if self.reason:
             text += f" ({self.reason})"
@@ -229,7 +233,6 @@ def monitor(
     on_idle: Callable[[MonitorStats], None] | None = None,
     on_ready: Callable[[], None] | None = None,
     on_state: Callable[[MonitorStats], None] | None = None,
-    schema_timeout_s: float = 5.0,
     retry_s: float = 0.5,
     idle_every_s: float = 0.1,
 ) -> MonitorStats:
@@ -237,137 +240,154 @@ def monitor(
 
     Waits (``on_state`` with state "waiting") for a service that is not up yet, or that went
     away, and carries on when it comes. Follows the run state from the service's events
-    (``on_state`` at each transition) and resets the counters per run. Stops after ``count``
+    (``on_state`` at each change) and resets the counters per run. Stops after ``count``
     samples, or when nothing came for ``timeout_s`` seconds (CommandError if no sample came
-    at all), or on Ctrl-C.
+    at all; the same bounds the wait for the service), or on Ctrl-C.
     """
-    stats = MonitorStats()
-    give_up = None if timeout_s is None else time.monotonic() + timeout_s
-
-    shown = [""]
-
-    def changed() -> None:  # one call per change of what the state line says
-        line = stats.describe(endpoint.rig)
-        if line != shown[0]:
-            shown[0] = line
-            if on_state is not None:
-                on_state(stats)
-
-    def state(name: str, reason: str = "") -> None:
-        stats.state, stats.reason = name, reason
-        changed()
-
-    where = f"rig {endpoint.rig} at {endpoint.connect}"
-    session = None
-    while session is None:
-        try:
-            session = open_session(
-                zenoh_config(
-                    mode="client",
-                    connect=endpoint.connect,
-                    config_file=endpoint.zenoh_config_file,
-                    user=endpoint.user,
-                    password=endpoint.password,
-                ),
-                f"heli monitor (connecting to {endpoint.connect})",
-            )
-        except HeliError as exc:
-            if "connect" not in str(exc):  # a bad config or credentials: waiting will not help
-                raise
-            if give_up is not None and time.monotonic() >= give_up:
-                raise CommandError(
-                    f"{where} did not come up within {timeout_s:g} s (is `heli serve` running?)"
-                ) from None
-            state("waiting", f"no service at {endpoint.connect} yet")
-            time.sleep(retry_s)
-    inbox: queue.SimpleQueue = queue.SimpleQueue()
-    try:
+    watch = _Watch(endpoint, on_state, timeout_s)
+    with watch.connect(retry_s) as session:
         alive = session.liveliness().declare_subscriber(
-            alive_key(endpoint.rig), lambda s: inbox.put(("alive", s)), history=True
+            alive_key(endpoint.rig), watch.inbound("alive"), history=True
         )
-        events = session.declare_subscriber(
-            event_key(endpoint.rig, "*"), lambda s: inbox.put(("event", s))
-        )
+        events = session.declare_subscriber(event_key(endpoint.rig, "*"), watch.inbound("event"))
         try:
-            layout = _wait_for_service(session, endpoint, inbox, give_up, state, where)
-            samples = session.declare_subscriber(
-                state_key(endpoint.rig), lambda s: inbox.put(("state", s))
-            )
+            layout = watch.wait_for_service(session)
+            samples = session.declare_subscriber(state_key(endpoint.rig), watch.inbound("state"))
             try:
                 if on_ready is not None:
                     on_ready()
-                state("idle")
-                session.get(
-                    cmd_key(endpoint.rig, "status"),
-                    lambda reply: inbox.put(("status", reply)),
-                    timeout=schema_timeout_s,
-                )
+                watch.state("idle")
+                # asked without waiting: a monitor the access list does not let ask gets no
+                # answer, and the events and samples tell it the state instead
+                session.get(cmd_key(endpoint.rig, "status"), watch.inbound("status"), timeout=5.0)
                 last_seen = time.monotonic()
-                while count is None or stats.total < count:
+                while count is None or watch.stats.total < count:
                     try:
-                        what, sample = inbox.get(timeout=idle_every_s)
+                        what, item = watch.inbox.get(timeout=idle_every_s)
                     except queue.Empty:
                         if on_idle is not None:
-                            on_idle(stats)
+                            on_idle(watch.stats)
                         if timeout_s is not None and time.monotonic() - last_seen > timeout_s:
-                            if stats.total == 0:
+                            if watch.stats.total == 0:
                                 raise CommandError(
                                     f"no samples on {state_key(endpoint.rig)} within "
                                     f"{timeout_s:g} s (is a run in progress?)"
                                 ) from None
                             break
                         continue
-                    if what == "alive":
-                        if sample.kind == zenoh.SampleKind.DELETE:
-                            state("waiting", f"the service at {endpoint.connect} went away")
-                        else:
-                            state("idle")
-                        continue
-                    if what == "status":
-                        if _status_reply(sample, stats) and stats.state == "idle":
-                            state("running")
-                        continue
-                    if what == "event":
-                        stats.on_event(json.loads(sample.payload.to_bytes()))
-                        changed()
+                    if what != "state":
+                        watch.take(what, item)
                         continue
                     last_seen = time.monotonic()
-                    values = decode_state(sample.payload.to_bytes(), layout)
-                    run_id = sample.attachment.to_string() if sample.attachment is not None else ""
-                    stats.add(run_id, int(values["step"]))
-                    changed()
+                    values = decode_state(item.payload.to_bytes(), layout)
+                    run_id = item.attachment.to_string() if item.attachment is not None else ""
+                    watch.stats.add(run_id, int(values["step"]))
+                    watch.changed()
                     values["run_id"] = run_id  # type: ignore[assignment]
-                    on_sample(values, stats)
+                    on_sample(values, watch.stats)
             finally:
                 samples.undeclare()
         finally:
             events.undeclare()
             alive.undeclare()
-    finally:
-        session.close()
-    return stats
+    return watch.stats
 
 
-def _wait_for_service(session, endpoint: Endpoint, inbox, give_up, state, where: str):
-    """Block until the rig's service token is there, then fetch its state layout."""
-    while True:
+class _Watch:
+    """The state behind :func:`monitor`: what arrived (one inbox, filled by Zenoh's threads)
+    and what the rig is doing, told to ``on_state`` once per change of its line."""
+
+    def __init__(
+        self,
+        endpoint: Endpoint,
+        on_state: Callable[[MonitorStats], None] | None,
+        timeout_s: float | None,
+    ) -> None:
+        self.endpoint = endpoint
+        self.stats = MonitorStats()
+        self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self._on_state = on_state
+        self._shown = ""
+        self._timeout_s = timeout_s
+        self._give_up = None if timeout_s is None else time.monotonic() + timeout_s
+
+    def inbound(self, what: str) -> Callable[[Any], None]:
+        """A Zenoh callback that queues what it gets, tagged ``what``."""
+        return lambda item: self.inbox.put((what, item))
+
+    def changed(self) -> None:
+        line = self.stats.describe(self.endpoint.rig)
+        if line != self._shown:
+            self._shown = line
+            if self._on_state is not None:
+                self._on_state(self.stats)
+
+    def state(self, name: str, reason: str = "") -> None:
+        self.stats.state, self.stats.reason = name, reason
+        self.changed()
+
+    def _out_of_time(self) -> bool:
+        return self._give_up is not None and time.monotonic() >= self._give_up
+
+    @contextmanager
+    def connect(self, retry_s: float) -> Iterator[zenoh.Session]:
+        """A client session, retried every ``retry_s`` while nothing listens at the endpoint."""
+        endpoint = self.endpoint
+        while True:
+            try:
+                session = open_session(
+                    client_config(endpoint), f"heli monitor (connecting to {endpoint.connect})"
+                )
+                break
+            except HeliError as exc:
+                if "connect" not in str(exc):  # a bad config or credentials: waiting won't help
+                    raise
+                if self._out_of_time():
+                    raise CommandError(
+                        f"rig {endpoint.rig} at {endpoint.connect} did not come up within "
+                        f"{self._timeout_s:g} s (is `heli serve` running?)"
+                    ) from None
+                self.state("waiting", f"no service at {endpoint.connect} yet")
+                time.sleep(retry_s)
         try:
-            what, sample = inbox.get(timeout=0.5)
-        except queue.Empty:
-            what = sample = None
-        if what == "alive" and sample.kind == zenoh.SampleKind.PUT:
-            return fetch_schema(session, endpoint.rig, 5.0)
-        if give_up is not None and time.monotonic() >= give_up:
-            raise CommandError(f"no heli service for {where} (is `heli serve` running?)")
-        state("waiting", f"no service for {endpoint.rig} at {endpoint.connect} yet")
+            yield session
+        finally:
+            session.close()
+
+    def wait_for_service(self, session: zenoh.Session) -> dict[str, Any]:
+        """Block until the rig's service token is there, then fetch its state layout."""
+        endpoint = self.endpoint
+        while True:
+            try:
+                what, item = self.inbox.get(timeout=0.5)
+                if what == "alive" and item.kind == zenoh.SampleKind.PUT:
+                    return fetch_schema(session, endpoint.rig, 5.0)
+            except queue.Empty:
+                pass
+            if self._out_of_time():
+                raise CommandError(
+                    f"no heli service for rig {endpoint.rig} at {endpoint.connect} within "
+                    f"{self._timeout_s:g} s (is `heli serve` running?)"
+                )
+            self.state("waiting", f"no service for {endpoint.rig} at {endpoint.connect} yet")
+
+    def take(self, what: str, item: Any) -> None:
+        """The service came or went, answered ``status``, or published a run event."""
+        if what == "alive":
+            if item.kind == zenoh.SampleKind.DELETE:
+                self.state("waiting", f"the service at {self.endpoint.connect} went away")
+            else:
+                self.state("idle")
+        elif what == "status":
+            if _status_says_running(item, self.stats) and self.stats.state == "idle":
+                self.state("running")
+        elif what == "event":
+            self.stats.on_event(json.loads(item.payload.to_bytes()))
+            self.changed()
 
 
-def _status_reply(reply: zenoh.Reply, stats: MonitorStats) -> bool:
-    """The service's answer to ``status`` as the monitor joins; True if it says a run is on.
-
-    Asked without waiting: a monitor the access list does not let ask gets no answer, and the
-    events and samples tell it the state instead.
-    """
+def _status_says_running(reply: zenoh.Reply, stats: MonitorStats) -> bool:
+    """The service's ``status`` answer as the monitor joins: True if a run is on (its id kept)."""
     if reply.ok is None:
         return False
     status = json.loads(reply.ok.payload.to_bytes())

@@ -11,8 +11,8 @@ sample by sample.
 from __future__ import annotations
 
 import json
+import queue
 import threading
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
@@ -45,7 +45,8 @@ from heli_service.telemetry import (
 
 OPS = ("start", "stop", "estop", "status", "reference")
 MAX_DURATION_S = 3600.0
-POLL_S = 0.005  # how often the command thread looks for queries
+QUEUE_SIZE = 64  # queries waiting for the command thread; more are answered "busy"
+SHUTDOWN_CHECK_S = 0.5  # the command thread looks at the shutdown flag at least this often
 OPERATOR_LOOKUP_S = 1.0  # how long a start waits to see its operator's liveliness token
 
 
@@ -145,6 +146,7 @@ class Service:
         self.recordings = recordings
         self.zenoh_config_file = zenoh_config_file
         self._shutdown = threading.Event()
+        self._inbox: queue.Queue = queue.Queue(maxsize=QUEUE_SIZE)  #: (handler, query) | None
         self._lock = threading.Lock()
         self._run_thread: threading.Thread | None = None
         self._control: RunControl | None = None
@@ -161,6 +163,10 @@ class Service:
             if self._control is not None:
                 self._control.stop(reason)
         self._shutdown.set()
+        try:
+            self._inbox.put_nowait(None)  # wake the command thread now
+        except queue.Full:
+            pass  # it is busy and sees the flag after the query in hand
 
     def serve(self) -> None:
         """Open the session, declare everything, answer commands until shut down."""
@@ -176,33 +182,58 @@ class Service:
         try:
             self.telemetry = Telemetry(session, self.rig)
             token = session.liveliness().declare_token(alive_key(self.rig))
-            commands = session.declare_queryable(
-                cmd_key(self.rig, "*"), zenoh.handlers.FifoChannel(64)
-            )
-            schemas = session.declare_queryable(
-                schema_key(self.rig), zenoh.handlers.FifoChannel(16)
-            )
+            commands = session.declare_queryable(cmd_key(self.rig, "*"), self._take(self._command))
+            schemas = session.declare_queryable(schema_key(self.rig), self._take(self._schema))
             try:
                 self.ready.set()
                 while not self._shutdown.is_set():
-                    busy = False
-                    for queryable, handle in ((commands, self._command), (schemas, self._schema)):
-                        query = queryable.try_recv()
-                        if query is not None:
-                            busy = True
-                            with query:
-                                handle(query)
-                    if not busy:
-                        time.sleep(POLL_S)
+                    try:  # blocks until a query comes (no polling in the loop's process)
+                        item = self._inbox.get(timeout=SHUTDOWN_CHECK_S)
+                    except queue.Empty:
+                        continue
+                    if item is None:
+                        break
+                    handle, query = item
+                    with query:
+                        handle(query)
                 self._join_run()
             finally:
                 commands.undeclare()
                 schemas.undeclare()
                 token.undeclare()
                 self.telemetry.undeclare()
+                self._drain()
         finally:
             self._join_run()
             session.close()
+
+    def _take(self, handle: Callable[[zenoh.Query], None]) -> Callable[[zenoh.Query], None]:
+        """A queryable callback (on a Zenoh thread) that queues the query for the command thread.
+
+        The queue is bounded: a query that finds it full is answered "busy" at once instead of
+        piling up.
+        """
+
+        def on_query(query: zenoh.Query) -> None:
+            try:
+                self._inbox.put_nowait((handle, query))
+            except queue.Full:
+                with query:
+                    query.reply_err(json.dumps({"error": "the service is busy; ask again"}))
+
+        return on_query
+
+    def _drain(self) -> None:
+        """Answer what is still queued at shutdown, so no caller waits for its timeout."""
+        while True:
+            try:
+                item = self._inbox.get_nowait()
+            except queue.Empty:
+                return
+            if item is not None:
+                query = item[1]
+                with query:
+                    query.reply_err(json.dumps({"error": "the service is shutting down"}))
 
     def _join_run(self) -> None:
         thread = self._run_thread

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import os
+import queue
 import shutil
 import sys
+import threading
+import time
 from pathlib import Path
+from typing import IO
 
 import pytest
 
@@ -20,6 +24,38 @@ def heli_exe() -> str:
     """The installed console script (the real CLI a user runs)."""
     exe = Path(sys.executable).with_name("heli")
     return str(exe) if exe.exists() else shutil.which("heli") or "heli"
+
+
+class Lines:
+    """The lines of a child's stream, read as they come (a full pipe would stall the child)."""
+
+    def __init__(self, stream: IO[str]) -> None:
+        self.seen: list[str] = []
+        self._new: queue.Queue[str] = queue.Queue()
+        self._reader = threading.Thread(target=self._read, args=(stream,), daemon=True)
+        self._reader.start()
+
+    def _read(self, stream: IO[str]) -> None:
+        for line in stream:
+            self.seen.append(line.rstrip("\n"))
+            self._new.put(line.rstrip("\n"))
+
+    def wait_for(self, needle: str, timeout_s: float = 30.0) -> str:
+        """The next line containing ``needle``; AssertionError (with what came) after the wait."""
+        deadline = time.monotonic() + timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                line = self._new.get(timeout=min(left, 0.5))
+            except queue.Empty:
+                continue
+            if needle in line:
+                return line
+        raise AssertionError(f"{needle!r} not among {self.seen}")
+
+    def close(self, timeout_s: float = 5.0) -> list[str]:
+        """Every line, once the stream has ended (the child exited)."""
+        self._reader.join(timeout_s)
+        return self.seen
 
 
 @pytest.fixture(scope="session")

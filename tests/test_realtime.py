@@ -7,16 +7,14 @@ a Ctrl-C at a terminal does: the run must end with exit 0, a whole recording and
 from __future__ import annotations
 
 import os
-import queue
 import shutil
 import signal
 import subprocess
-import threading
 import time
 from pathlib import Path
 
 import pytest
-from conftest import heli_exe
+from conftest import Lines, heli_exe
 from test_serial import RELAXED, Emulator
 from test_viewer import free_ports
 
@@ -91,27 +89,11 @@ class Group:
             start_new_session=True,
             env={**os.environ, "COLUMNS": "120"},
         )
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.stdout: list[str] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
         assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.stdout.append(line)
-            self.lines.put(line)
+        self.stdout = Lines(self.proc.stdout)
 
     def wait_for(self, needle: str, timeout_s: float = 60.0) -> str:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            try:
-                line = self.lines.get(timeout=0.5)
-            except queue.Empty:
-                assert self.proc.poll() is None, self.proc.stderr.read()
-                continue
-            if needle in line:
-                return line
-        raise AssertionError(f"{needle!r} never came: {''.join(self.stdout)}")
+        return self.stdout.wait_for(needle, timeout_s)
 
     def interrupt(self) -> None:
         """What Ctrl-C at a terminal does: SIGINT to every process of the group."""
@@ -160,7 +142,7 @@ def test_ctrl_c_ends_a_realtime_run_with_exit_0_and_a_whole_recording(tmp_path):
     code, err = run.finish()
     assert code == 0, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
-    assert "samples in" in "".join(run.stdout)  # the metrics were printed
+    assert any("samples in" in line for line in run.stdout.close())  # the metrics came
     verified(target)
     recorded = read_run(target)
     assert recorded.result["status"] == "stopped" and "SIGINT" in recorded.result["reason"]

@@ -8,21 +8,19 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import re
 import shutil
 import signal
 import socket
 import struct
 import subprocess
-import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import ROOT, heli_exe
+from conftest import ROOT, Lines, heli_exe
 from test_cli import heli
 
 from heli_service.readback import read_run
@@ -588,34 +586,11 @@ class JsonMonitor:
             stderr=subprocess.PIPE,
             text=True,
         )
-        self.states: queue.Queue[str] = queue.Queue()
-        self.seen: list[str] = []
-        self.samples: list[str] = []  # read as they come: a full pipe would stall the monitor
-        self._readers = [
-            threading.Thread(target=self._read_states, daemon=True),
-            threading.Thread(target=self._read_samples, daemon=True),
-        ]
-        for reader in self._readers:
-            reader.start()
-
-    def _read_states(self) -> None:
-        for line in self.proc.stderr:
-            self.seen.append(line.rstrip())
-            self.states.put(line.rstrip())
-
-    def _read_samples(self) -> None:
-        self.samples.extend(self.proc.stdout)
+        self.states = Lines(self.proc.stderr)
+        self.samples = Lines(self.proc.stdout)  # read as they come: a full pipe stalls it
 
     def wait_for(self, needle: str, timeout: float = 30.0) -> str:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                line = self.states.get(timeout=0.5)
-            except queue.Empty:
-                continue
-            if needle in line:
-                return line
-        raise AssertionError(f"{needle!r} not among {self.seen}")
+        return self.states.wait_for(needle, timeout)
 
     def finish(self, timeout: float = 30.0) -> tuple[int, list[str]]:
         """Wait for the monitor to end (killed after ``timeout``): exit code, sample lines."""
@@ -625,9 +600,7 @@ class JsonMonitor:
             if self.proc.poll() is None:
                 self.proc.kill()
                 self.proc.wait(5)
-        for reader in self._readers:
-            reader.join(5)
-        return self.proc.returncode, self.samples
+        return self.proc.returncode, self.samples.close()
 
 
 def test_a_monitor_started_before_the_service_waits_then_shows_the_run(tmp_path):
