@@ -11,7 +11,6 @@ sample by sample.
 from __future__ import annotations
 
 import json
-import queue
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -45,8 +44,7 @@ from heli_service.telemetry import (
 
 OPS = ("start", "stop", "estop", "status", "reference")
 MAX_DURATION_S = 3600.0
-QUEUE_SIZE = 64  # queries waiting for the command thread; more are answered "busy"
-SHUTDOWN_CHECK_S = 0.5  # the command thread looks at the shutdown flag at least this often
+POLL_S = 0.005  # how often the command thread looks for queries
 OPERATOR_LOOKUP_S = 1.0  # how long a start waits to see its operator's liveliness token
 
 
@@ -136,9 +134,8 @@ class Service:
         log: Callable[[str], None] | None = None,
     ) -> None:
         self.base = base
-        self.log = log or (
-            lambda line: None
-        )  #: one line per run transition (``heli serve`` prints it)
+        #: called with one line per run transition (``heli serve`` prints them)
+        self.log: Callable[[str], None] = log or (lambda line: None)
         self.config_file = config_file
         self.rig = rig
         self.listen = listen
@@ -146,7 +143,6 @@ class Service:
         self.recordings = recordings
         self.zenoh_config_file = zenoh_config_file
         self._shutdown = threading.Event()
-        self._inbox: queue.Queue = queue.Queue(maxsize=QUEUE_SIZE)  #: (handler, query) | None
         self._lock = threading.Lock()
         self._run_thread: threading.Thread | None = None
         self._control: RunControl | None = None
@@ -163,10 +159,6 @@ class Service:
             if self._control is not None:
                 self._control.stop(reason)
         self._shutdown.set()
-        try:
-            self._inbox.put_nowait(None)  # wake the command thread now
-        except queue.Full:
-            pass  # it is busy and sees the flag after the query in hand
 
     def serve(self) -> None:
         """Open the session, declare everything, answer commands until shut down."""
@@ -182,58 +174,37 @@ class Service:
         try:
             self.telemetry = Telemetry(session, self.rig)
             token = session.liveliness().declare_token(alive_key(self.rig))
-            commands = session.declare_queryable(cmd_key(self.rig, "*"), self._take(self._command))
-            schemas = session.declare_queryable(schema_key(self.rig), self._take(self._schema))
+            # Channels polled every POLL_S, not Python callbacks: a callback queryable made
+            # `heli serve` abort at exit now and then ("FATAL: exception not rethrown": Zenoh
+            # let go of the callback on its own thread while Python was finalising), and a
+            # thread blocked in recv() cannot be woken by undeclare ("Already borrowed").
+            commands = session.declare_queryable(
+                cmd_key(self.rig, "*"), zenoh.handlers.FifoChannel(64)
+            )
+            schemas = session.declare_queryable(
+                schema_key(self.rig), zenoh.handlers.FifoChannel(16)
+            )
             try:
                 self.ready.set()
                 while not self._shutdown.is_set():
-                    try:  # blocks until a query comes (no polling in the loop's process)
-                        item = self._inbox.get(timeout=SHUTDOWN_CHECK_S)
-                    except queue.Empty:
-                        continue
-                    if item is None:
-                        break
-                    handle, query = item
-                    with query:
-                        handle(query)
+                    busy = False
+                    for queryable, handle in ((commands, self._command), (schemas, self._schema)):
+                        query = queryable.try_recv()
+                        if query is not None:
+                            busy = True
+                            with query:
+                                handle(query)
+                    if not busy:
+                        self._shutdown.wait(POLL_S)
                 self._join_run()
             finally:
                 commands.undeclare()
                 schemas.undeclare()
                 token.undeclare()
                 self.telemetry.undeclare()
-                self._drain()
         finally:
             self._join_run()
             session.close()
-
-    def _take(self, handle: Callable[[zenoh.Query], None]) -> Callable[[zenoh.Query], None]:
-        """A queryable callback (on a Zenoh thread) that queues the query for the command thread.
-
-        The queue is bounded: a query that finds it full is answered "busy" at once instead of
-        piling up.
-        """
-
-        def on_query(query: zenoh.Query) -> None:
-            try:
-                self._inbox.put_nowait((handle, query))
-            except queue.Full:
-                with query:
-                    query.reply_err(json.dumps({"error": "the service is busy; ask again"}))
-
-        return on_query
-
-    def _drain(self) -> None:
-        """Answer what is still queued at shutdown, so no caller waits for its timeout."""
-        while True:
-            try:
-                item = self._inbox.get_nowait()
-            except queue.Empty:
-                return
-            if item is not None:
-                query = item[1]
-                with query:
-                    query.reply_err(json.dumps({"error": "the service is shutting down"}))
 
     def _join_run(self) -> None:
         thread = self._run_thread
