@@ -129,7 +129,12 @@ def test_answers_slower_than_the_retry_interval_are_still_taken(emulator, tmp_pa
     import json
 
     device = emulator("--latency-ms", "1.5")
-    done, target = run_serial(device.port, tmp_path, cli_env, "--json", duration=1.0)
+    # stale data is not under test: a device emulator answering three times per sample beside
+    # other load was, now and then, held off its core 50 ms by this kind of VM
+    done, target = run_serial(
+        device.port, tmp_path, cli_env, "--json", "--set", "plant.serial.stale_ms=200",
+        duration=1.0,
+    )  # fmt: skip
     assert done.returncode == 0, done.stderr
     link = json.loads(done.stdout)["driver"]
     assert link["retries"] > 500  # nearly every sample was retried …

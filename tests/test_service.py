@@ -629,7 +629,7 @@ def test_a_monitor_started_before_the_service_waits_then_shows_the_run(tmp_path)
 
 def test_a_tripped_run_reaches_the_monitor_with_its_reason_and_the_service_log(tmp_path):
     srv = Server(tmp_path / "rec")
-    watcher = JsonMonitor(srv.endpoint, "--timeout", "3")
+    watcher = JsonMonitor(srv.endpoint, "--timeout", "10")  # outlasts the pause between runs
     try:
         watcher.wait_for("monitor: rig1: idle")
         with client(srv.endpoint) as s:
