@@ -6,8 +6,8 @@ on the serial plant, recorded: loop lateness p50/p99/max, deadline misses, retri
 rejected frames, and the CPU time each process (host, emulator, recorder) used per second
 of run — none of them may be near a whole core (DESIGN §12: two busy processes on a 2-vCPU
 VM get ~100 ms stalls). ``--hog`` runs it all beside ``python3 -c "while True: pass"``;
-``--priority N`` runs the loop with ``run.realtime_priority = N`` and the emulator with
-``--priority N``.
+``--priority N`` (default 50; 0 to compare) runs the loop with ``run.realtime_priority = N``
+and the emulator with ``--priority N``.
 Run: ``.venv/bin/python benchmarks/bench_serial.py [--duration 60] [--hog] [--priority 50]``.
 Information only: it exits 0 whatever it measures.
 """
@@ -25,6 +25,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from heli_service.realtime import DEFAULT_REALTIME_PRIORITY
 
 HELI = str(Path(sys.executable).with_name("heli"))
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -100,7 +102,12 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=60.0, help="closed-loop run length [s]")
     parser.add_argument("--exchanges", type=int, default=5000)
     parser.add_argument("--hog", action="store_true", help="beside a busy-looping process")
-    parser.add_argument("--priority", type=int, default=0, help="run.realtime_priority")
+    parser.add_argument(
+        "--priority",
+        type=int,
+        default=DEFAULT_REALTIME_PRIORITY,
+        help="run.realtime_priority (0: normal scheduling, to compare)",
+    )
     args = parser.parse_args()
     hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.hog else None
     print(

@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from heli_service.realtime import DEFAULT_REALTIME_PRIORITY
+
 HELI = str(Path(sys.executable).with_name("heli"))
 
 
@@ -99,7 +101,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="run length [s]")
     parser.add_argument("--hog", action="store_true", help="beside a busy-looping process")
-    parser.add_argument("--priority", type=int, default=0, help="run.realtime_priority")
+    parser.add_argument(
+        "--priority",
+        type=int,
+        default=DEFAULT_REALTIME_PRIORITY,
+        help="run.realtime_priority (0: normal scheduling, to compare)",
+    )
     parser.add_argument("--no-budget", action="store_true", help="lift the deadline-miss budget")
     args = parser.parse_args()
     from heli_service.readback import read_run

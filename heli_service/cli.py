@@ -25,6 +25,7 @@ from heli_service import config as config_mod
 from heli_service.core.metrics import METRIC_NAMES
 from heli_service.errors import ConfigError, HeliError
 from heli_service.loop import RunControl, RunResult, new_run_info, run_experiment
+from heli_service.realtime import DEFAULT_REALTIME_PRIORITY
 
 app = typer.Typer(
     help="Run, record and compare adaptive controllers on the Quanser 2-DOF helicopter.",
@@ -792,11 +793,12 @@ def emulator(
     priority: Annotated[
         int,
         typer.Option(
-            help="SCHED_FIFO priority 1-99 for the device loop, as run.realtime_priority (0: off).",
+            help="SCHED_FIFO priority 1-99 of the device loop where allowed, as "
+            "run.realtime_priority (0: normal scheduling).",
             min=0,
             max=99,
         ),
-    ] = 0,
+    ] = DEFAULT_REALTIME_PRIORITY,
 ) -> None:
     """Emulate the serial DAQ on a pseudo-terminal (its path is the first line on stdout).
 

@@ -21,6 +21,7 @@ from heli_service.core.controller import ControllerParams
 from heli_service.core.model import HeliParams
 from heli_service.core.reference import Hold, Reference, Sine, Steps
 from heli_service.errors import ConfigError
+from heli_service.realtime import DEFAULT_REALTIME_PRIORITY
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
@@ -292,9 +293,10 @@ class RunConfig(_Section):
     #: VM get ~100 ms stalls from the hypervisor (DESIGN §12).
     spin_s: Annotated[float, Field(ge=0, le=0.1, allow_inf_nan=False)] = 5e-5
     #: real time: 1-99 runs the loop's thread SCHED_FIFO at this priority with memory locked
-    #: (needs root or CAP_SYS_NICE / CAP_IPC_LOCK; without, one line says so and the run goes
-    #: on); 0 = normal scheduling
-    realtime_priority: Annotated[int, Field(ge=0, le=99)] = 0
+    #: where the process may (root, or CAP_SYS_NICE and CAP_IPC_LOCK; elsewhere one line says
+    #: so and the run goes on at normal priority); 0 = normal scheduling. Beside a busy core it
+    #: took misses from 2-19 % (and trips) to 0.04-0.3 % here (benchmarks/bench_pacing.py)
+    realtime_priority: Annotated[int, Field(ge=0, le=99)] = DEFAULT_REALTIME_PRIORITY
     settle_s: NonNegative = 2.0  #: metrics are also reported from this time on
 
 
