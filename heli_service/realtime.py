@@ -67,9 +67,9 @@ def realtime_thread(priority: int = 0) -> Iterator[str]:
 
     Always: 1 ns timer slack (the kernel otherwise adds up to 50 µs to every sleep). With
     ``priority`` 1–99: SCHED_FIFO at that priority and all memory locked (no page faults
-    mid-sample), as lab control PCs run. Where the process may not (it needs root, or
-    CAP_SYS_NICE and CAP_IPC_LOCK), the run goes on without: the block gets one line saying
-    what was refused, or "" when everything asked for was granted.
+    mid-sample), as lab control PCs run. Where the process may not (it needs root,
+    CAP_SYS_NICE and CAP_IPC_LOCK, or rtprio and memlock limits), the run goes on without: the
+    block gets one line saying what was refused, or "" when everything asked for was granted.
     """
     refused: list[str] = []
     slack = LIBC.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0) if LIBC is not None else -1
@@ -90,9 +90,9 @@ def realtime_thread(priority: int = 0) -> Iterator[str]:
             err = ctypes.get_errno() if LIBC is not None else 0
             refused.append(f"locked memory ({os.strerror(err) if err else 'no mlockall'})")
     note = (
-        f"run.realtime_priority {priority}: refused {' and '.join(refused)}; needs root or "
-        "CAP_SYS_NICE and CAP_IPC_LOCK; the run goes on "
-        + ("at normal priority" if not fifo else "with SCHED_FIFO only")
+        f"run.realtime_priority {priority}: refused {' and '.join(refused)}; needs root, "
+        "CAP_SYS_NICE and CAP_IPC_LOCK, or rtprio and memlock limits (README, Real time); "
+        "the run goes on " + ("at normal priority" if not fifo else "with SCHED_FIFO only")
         if refused
         else ""
     )
