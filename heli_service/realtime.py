@@ -18,7 +18,7 @@ from contextlib import contextmanager
 
 _PR_SET_TIMERSLACK = 29
 _PR_GET_TIMERSLACK = 30
-_MCL_CURRENT, _MCL_FUTURE = 1, 2
+_MCL_CURRENT, _MCL_FUTURE, _MCL_ONFAULT = 1, 2, 4
 
 
 def _load_libc():
@@ -66,8 +66,8 @@ def realtime_thread(priority: int = 0) -> Iterator[str]:
     """Make the calling thread wake on time for the duration of the block; restore it after.
 
     Always: 1 ns timer slack (the kernel otherwise adds up to 50 µs to every sleep). With
-    ``priority`` 1–99: SCHED_FIFO at that priority and all memory locked (no page faults
-    mid-sample), as lab control PCs run. Where the process may not (it needs root,
+    ``priority`` 1–99: SCHED_FIFO at that priority and memory locked as it is touched (no
+    page is swapped out mid-run), as lab control PCs run. Where the process may not (it needs root,
     CAP_SYS_NICE and CAP_IPC_LOCK, or rtprio and memlock limits), the run goes on without: the
     block gets one line saying what was refused, or "" when everything asked for was granted.
     """
@@ -84,7 +84,9 @@ def realtime_thread(priority: int = 0) -> Iterator[str]:
             fifo = True
         except (AttributeError, OSError) as exc:
             refused.append(f"SCHED_FIFO ({getattr(exc, 'strerror', None) or exc})")
-        if LIBC is not None and LIBC.mlockall(_MCL_CURRENT | _MCL_FUTURE) == 0:
+        # On fault: pages stay resident once touched, but nothing is faulted in up front (the
+        # process maps ~1.5 GB; pre-faulting it took 0.5 s idle and seconds beside other load).
+        if LIBC is not None and LIBC.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0:
             locked = True
         else:
             err = ctypes.get_errno() if LIBC is not None else 0
