@@ -7,8 +7,8 @@ setting: lateness p50 / p99 / p99.9 / max, the share of samples written after th
 deadline (a deadline miss), and the CPU share the loop used (1.00 = a whole core: a busy
 process, which on a 2-vCPU VM beside another busy one gets ~100 ms stalls).
 
-This is what chose the defaults: ``run.spin_s`` (a short tail, not the period) and
-``run.realtime_priority`` (SCHED_FIFO where the process may). ``--hog`` runs it beside ``python3 -c "while True: pass"``.
+This is what chose the defaults: ``run.spin_s`` (a short tail, not the period) and an
+opt-in ``run.realtime_priority``. ``--hog`` runs it beside ``python3 -c "while True: pass"``.
 Run: ``.venv/bin/python benchmarks/bench_pacing.py [--seconds 10] [--hog] [--priority 50]``.
 Information only: it exits 0 whatever it measures.
 """
@@ -23,7 +23,7 @@ import time
 
 import numpy as np
 
-from heli_service.realtime import DEFAULT_REALTIME_PRIORITY, Pacer, realtime_thread
+from heli_service.realtime import Pacer, realtime_thread
 
 PERIOD_S = 1e-3
 WORK_S = 70e-6  #: per-sample work, about what the controller and the plant cost here
@@ -52,9 +52,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=10.0, help="per setting")
     parser.add_argument("--hog", action="store_true", help="beside a busy-looping process")
-    parser.add_argument(
-        "--priority", type=int, default=DEFAULT_REALTIME_PRIORITY, help="SCHED_FIFO priority"
-    )
+    parser.add_argument("--priority", type=int, default=50, help="SCHED_FIFO priority to try")
     args = parser.parse_args()
     n = round(args.seconds / PERIOD_S)
     settings = [

@@ -6,8 +6,8 @@ on the serial plant, recorded: loop lateness p50/p99/max, deadline misses, retri
 rejected frames, and the CPU time each process (host, emulator, recorder) used per second
 of run — none of them may be near a whole core (DESIGN §12: two busy processes on a 2-vCPU
 VM get ~100 ms stalls). ``--hog`` runs it all beside ``python3 -c "while True: pass"``;
-``--priority N`` (default 50; 0 to compare) runs the loop with ``run.realtime_priority = N``
-and the emulator with ``--priority N``.
+``--priority N`` (e.g. 50; default 0, normal scheduling) runs the loop with
+``run.realtime_priority = N`` and the emulator with ``--priority N``.
 Run: ``.venv/bin/python benchmarks/bench_serial.py [--duration 60] [--hog] [--priority 50]``.
 Information only: it exits 0 whatever it measures.
 """
@@ -106,7 +106,7 @@ def main() -> None:
         "--priority",
         type=int,
         default=DEFAULT_REALTIME_PRIORITY,
-        help="run.realtime_priority (0: normal scheduling, to compare)",
+        help="run.realtime_priority, e.g. 50 (default: the config's, 0 = normal scheduling)",
     )
     args = parser.parse_args()
     hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.hog else None

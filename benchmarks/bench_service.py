@@ -105,7 +105,7 @@ def main() -> None:
         "--priority",
         type=int,
         default=DEFAULT_REALTIME_PRIORITY,
-        help="run.realtime_priority (0: normal scheduling, to compare)",
+        help="run.realtime_priority, e.g. 50 (default: the config's, 0 = normal scheduling)",
     )
     parser.add_argument("--no-budget", action="store_true", help="lift the deadline-miss budget")
     args = parser.parse_args()

@@ -794,7 +794,7 @@ def emulator(
         int,
         typer.Option(
             help="SCHED_FIFO priority 1-99 of the device loop where allowed, as "
-            "run.realtime_priority (0: normal scheduling).",
+            "run.realtime_priority (0: normal scheduling, the default).",
             min=0,
             max=99,
         ),

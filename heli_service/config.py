@@ -293,9 +293,9 @@ class RunConfig(_Section):
     #: VM get ~100 ms stalls from the hypervisor (DESIGN §12).
     spin_s: Annotated[float, Field(ge=0, le=0.1, allow_inf_nan=False)] = 5e-5
     #: real time: 1-99 runs the loop's thread SCHED_FIFO at this priority with memory locked
-    #: where the process may (root, or CAP_SYS_NICE and CAP_IPC_LOCK; elsewhere one line says
-    #: so and the run goes on at normal priority); 0 = normal scheduling. Beside a busy core it
-    #: took misses from 2-19 % (and trips) to 0.04-0.3 % here (benchmarks/bench_pacing.py)
+    #: where the process may (root, or CAP_SYS_NICE and CAP_IPC_LOCK, or rtprio and memlock
+    #: limits; elsewhere one line says so and the run goes on at normal priority); 0 = normal
+    #: scheduling. It helps when the machine has more runnable threads than cores (README)
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = DEFAULT_REALTIME_PRIORITY
     settle_s: NonNegative = 2.0  #: metrics are also reported from this time on
 

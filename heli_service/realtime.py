@@ -30,9 +30,9 @@ def _load_libc():
         return None
 
 
-#: SCHED_FIFO priority of real-time loops (the control loop, the device emulator) where the
-#: process may: mid-range, below the kernel's own real-time threads (which run at 99 or 50+).
-DEFAULT_REALTIME_PRIORITY = 50
+#: SCHED_FIFO priority of real-time loops (the control loop, the device emulator) by default:
+#: 0, opt-in. On a rig PC 50 is the usual choice (mid-range, below the kernel's own threads).
+DEFAULT_REALTIME_PRIORITY = 0
 
 #: libc (Linux only, else None): ``prctl`` and ``mlockall`` are not in the os module.
 LIBC = _load_libc()
