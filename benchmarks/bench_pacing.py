@@ -17,11 +17,10 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
-import sys
 import time
 
 import numpy as np
+from load import cpu_hog
 
 from heli_service.realtime import Pacer, realtime_thread
 
@@ -64,16 +63,15 @@ def main() -> None:
         (50e-6, args.priority),
         (200e-6, args.priority),
     ]
-    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.hog else None
     print(
         f"pacing at 1 kHz, {args.seconds:g} s per setting, {WORK_S * 1e6:.0f} µs of work per "
-        f"sample, {os.cpu_count()} CPUs, {'beside a CPU hog' if hog else 'no other load'}"
+        f"sample, {os.cpu_count()} CPUs, {'beside a CPU hog' if args.hog else 'no other load'}"
     )
     print(
         f"  {'spin tail':>10} {'priority':>9} {'p50':>8} {'p99':>8} {'p99.9':>8} {'max':>9}"
         f" {'misses':>8} {'CPU':>5}   (lateness in µs)"
     )
-    try:
+    with cpu_hog(args.hog):
         for spin_s, priority in settings:
             late, cpu, note = paced(n, spin_s, priority)
             us = late * 1e6
@@ -86,10 +84,6 @@ def main() -> None:
             )
             if note:
                 print(f"    ({note})")
-    finally:
-        if hog is not None:
-            hog.kill()
-            hog.wait()
 
 
 if __name__ == "__main__":

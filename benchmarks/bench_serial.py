@@ -25,8 +25,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from heli_service.realtime import DEFAULT_REALTIME_PRIORITY
+from load import add_load_options, cpu_hog
 
 HELI = str(Path(sys.executable).with_name("heli"))
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -101,20 +100,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="closed-loop run length [s]")
     parser.add_argument("--exchanges", type=int, default=5000)
-    parser.add_argument("--hog", action="store_true", help="beside a busy-looping process")
-    parser.add_argument(
-        "--priority",
-        type=int,
-        default=DEFAULT_REALTIME_PRIORITY,
-        help="run.realtime_priority, e.g. 50 (default: the config's, 0 = normal scheduling)",
-    )
+    add_load_options(parser)
     args = parser.parse_args()
-    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.hog else None
     print(
-        f"serial benchmark: {os.cpu_count()} CPUs, {'beside a CPU hog' if hog else 'no other load'}"
-        f", run.realtime_priority {args.priority}"
+        f"serial benchmark: {os.cpu_count()} CPUs, "
+        f"{'beside a CPU hog' if args.hog else 'no other load'}, "
+        f"run.realtime_priority {args.priority}"
     )
-    try:
+    with cpu_hog(args.hog):
         proc, port = emulator(args.priority)
         try:
             trips = round_trips(port, args.exchanges) * 1e6
@@ -135,10 +128,6 @@ def main() -> None:
             finally:
                 proc.send_signal(signal.SIGTERM)
                 proc.wait(10)
-    finally:
-        if hog is not None:
-            hog.kill()
-            hog.wait()
     late = result.column("lateness_s") * 1e6
     n = len(result.samples)
     print(

@@ -30,8 +30,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-
-from heli_service.realtime import DEFAULT_REALTIME_PRIORITY
+from load import add_load_options, cpu_hog
 
 HELI = str(Path(sys.executable).with_name("heli"))
 
@@ -100,13 +99,7 @@ def service_run(duration_s: float, folder: Path, overrides: dict) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="run length [s]")
-    parser.add_argument("--hog", action="store_true", help="beside a busy-looping process")
-    parser.add_argument(
-        "--priority",
-        type=int,
-        default=DEFAULT_REALTIME_PRIORITY,
-        help="run.realtime_priority, e.g. 50 (default: the config's, 0 = normal scheduling)",
-    )
+    add_load_options(parser)
     parser.add_argument("--no-budget", action="store_true", help="lift the deadline-miss budget")
     args = parser.parse_args()
     from heli_service.readback import read_run
@@ -119,16 +112,10 @@ def main() -> None:
         f"load avg {', '.join(f'{x:.2f}' for x in os.getloadavg())}, "
         f"{'beside a CPU hog' if args.hog else 'no other load'}, overrides {overrides}"
     )
-    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if args.hog else None
-    try:
-        with tempfile.TemporaryDirectory() as tmp:
-            out = service_run(args.duration, Path(tmp), overrides)
-            last = out["status"]["last_run"]
-            run = read_run(last["recording"])
-    finally:
-        if hog is not None:
-            hog.kill()
-            hog.wait()
+    with cpu_hog(args.hog), tempfile.TemporaryDirectory() as tmp:
+        out = service_run(args.duration, Path(tmp), overrides)
+        last = out["status"]["last_run"]
+        run = read_run(last["recording"])
     lateness_us = run.column("lateness_s") * 1e6
     compute_us = run.column("compute_s") * 1e6
     n = len(run.samples)
