@@ -147,6 +147,7 @@ class Service:
         self._run_thread: threading.Thread | None = None
         self._control: RunControl | None = None
         self._current: dict[str, Any] | None = None
+        self._running_config: Config | None = None  #: the config of the run in progress
         self._last: dict[str, Any] | None = None
         self.telemetry: Telemetry | None = None
         self._session: zenoh.Session | None = None
@@ -276,6 +277,7 @@ class Service:
             info = new_run_info(cfg, driver.kind)
             path = self.recordings / f"{info.run_id}.rrd"
             self._control = control
+            self._running_config = cfg
             self._current = {
                 "run_id": info.run_id,
                 "duration_s": cfg.run.duration_s,
@@ -373,6 +375,7 @@ class Service:
             self._last = last
             self._control = None
             self._current = None
+            self._running_config = None
         self.log(
             f"run {info.run_id} {last['status']}"
             + (f" ({last['reason']})" if last["reason"] else "")
@@ -408,9 +411,10 @@ class Service:
 
     def _cmd_reference(self, payload: bytes | None) -> dict[str, Any]:
         ref = parse_body(payload, ReferenceConfig)
-        check_reference(ref, self.base)
         with self._lock:
             control = self._running()
+            # against the running run's limits: a start may have narrowed the envelope
+            check_reference(ref, self._running_config or self.base)
             control.set_reference(ref.build())
         return {"reference": ref.model_dump()}
 

@@ -264,6 +264,20 @@ def test_second_start_unknown_command_and_reference_limits(server):
     assert pitch_ref[-1] == pytest.approx(0.1)
 
 
+def test_a_new_reference_is_checked_against_the_running_runs_limits(server):
+    """A start that narrows the envelope narrows what `reference` may ask for during the run."""
+    with client(server.endpoint) as s:
+        _, err = ask(s, "start", {"duration_s": 5.0, "overrides": {"safety.pitch_limit_rad": 0.3}})
+        assert err is None
+        _, err = ask(s, "reference", {"kind": "hold", "pitch_offset": 0.3})  # < 0.9 × 50°
+        assert err == "reference reaches pitch 0.300 rad; the limit is 0.270 rad"
+        ok, err = ask(s, "reference", {"kind": "hold", "pitch_offset": 0.25})
+        assert err is None and ok["reference"]["pitch_offset"] == 0.25
+        ok, err = ask(s, "stop", timeout=10)
+        assert err is None
+    assert ok["last_run"]["status"] == "stopped"
+
+
 # -- an attached operator: the run lives only as long as the operator's link ------------------
 def attach(endpoint: str, *args: str, env=None) -> subprocess.Popen:
     return subprocess.Popen(
