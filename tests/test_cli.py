@@ -7,6 +7,7 @@ import os
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 from conftest import heli_exe
 from typer.testing import CliRunner
@@ -200,7 +201,7 @@ def test_sigterm_stops_cleanly_with_a_complete_recording(tmp_path, cli_env):
     run = read_run(target)
     assert run.result["status"] == "stopped", run.result
     assert 500 < len(run.samples) < 30_000
-    assert run.samples[-1, 15] == run.samples[-1, 15]  # finite last row
+    assert np.isfinite(run.samples[-1]).all()  # the last row was written whole
 
 
 def test_version_and_bare_invocation(tmp_path, cli_env):
