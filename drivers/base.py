@@ -44,6 +44,17 @@ class VoltageLimits:
 #: The real rig's amplifiers (DESIGN §2); the seed's simulation uses ±24 V on both axes.
 RIG_LIMITS = VoltageLimits(-24.0, 24.0, -15.0, 15.0)
 
+#: Serial DAQ link defaults (:mod:`drivers.serial_daq`), sized for a host on a shared 2-vCPU
+#: machine (DESIGN §12), where a process is now and then held off its core for tens of ms:
+#: the device zeroes its outputs after ``SERIAL_WATCHDOG_MS`` without a valid command (the
+#: host died or hangs); the host stops after ``SERIAL_STALE_S`` without a valid answer (the
+#: device died or hangs), before the watchdog would; an answer later than ``SERIAL_RETRY_S``
+#: after its command is asked for again (a lost frame). Here, not in serial_daq: the config
+#: reads them, and importing pyserial on every start-up would cost ~17 ms.
+SERIAL_WATCHDOG_MS = 100
+SERIAL_STALE_S = 0.05
+SERIAL_RETRY_S = 0.0005
+
 
 class Driver(Protocol):
     """Interface of every plant."""

@@ -17,7 +17,14 @@ import time
 
 import serial
 
-from drivers.base import RIG_LIMITS, Measurement, VoltageLimits
+from drivers.base import (
+    RIG_LIMITS,
+    SERIAL_RETRY_S,
+    SERIAL_STALE_S,
+    SERIAL_WATCHDOG_MS,
+    Measurement,
+    VoltageLimits,
+)
 from drivers.calibration import EncoderCalibration, VelocityFilter
 from drivers.protocol import (
     FLAG_ESTOP,
@@ -37,15 +44,6 @@ from drivers.protocol import (
 )
 from heli_service.errors import DriverError, SafetyTrip
 
-#: Defaults, sized for a host on a shared 2-vCPU machine (DESIGN §12), where a process is now
-#: and then held off its core for tens of ms: the device zeroes its outputs after
-#: ``WATCHDOG_MS`` without a valid command (the host died or hangs); the host stops after
-#: ``STALE_S`` without a valid answer (the device died or hangs), before the watchdog would;
-#: an answer later than ``RETRY_S`` after its command is asked for again (a lost frame).
-WATCHDOG_MS = 100
-STALE_S = 0.05
-RETRY_S = 0.0005
-
 
 class SerialDriver:
     """The rig through a serial DAQ bridge; see the module docstring."""
@@ -60,9 +58,9 @@ class SerialDriver:
         limits: VoltageLimits = RIG_LIMITS,
         calibration: EncoderCalibration | None = None,
         velocity_cutoff_hz: float = 50.0,
-        watchdog_ms: int = WATCHDOG_MS,
-        stale_s: float = STALE_S,
-        retry_s: float = RETRY_S,
+        watchdog_ms: int = SERIAL_WATCHDOG_MS,
+        stale_s: float = SERIAL_STALE_S,
+        retry_s: float = SERIAL_RETRY_S,
         baudrate: int = 1_000_000,
         handshake_timeout_s: float = 2.0,
     ) -> None:

@@ -21,7 +21,7 @@ from typing import Any
 
 import zenoh
 
-from heli_service.errors import HeliError
+from heli_service.errors import EndpointUnreachable, HeliError
 from heli_service.telemetry import (
     alive_key,
     cmd_key,
@@ -183,10 +183,10 @@ class MonitorStats:
 
     def add(self, run_id: str, step: int) -> None:
         now = time.monotonic()
-        if run_id != self.run_id:
+        new = run_id != self.run_id
+        if new:
             self.new_run(run_id)
-            self.state, self.reason = "running", ""
-        elif self.state not in ENDED:  # samples flow: the run is on, whatever was heard before
+        if new or self.state not in ENDED:  # samples flow: the run is on, whatever was heard
             self.state, self.reason = "running", ""
         self.received += 1
         self.total += 1
@@ -339,9 +339,7 @@ class _Watch:
                     client_config(endpoint), f"heli monitor (connecting to {endpoint.connect})"
                 )
                 break
-            except HeliError as exc:
-                if "connect" not in str(exc):  # a bad config or credentials: waiting won't help
-                    raise
+            except EndpointUnreachable:
                 if self._out_of_time():
                     raise CommandError(
                         f"rig {endpoint.rig} at {endpoint.connect} did not come up within "

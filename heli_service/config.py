@@ -14,8 +14,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from drivers import serial_daq
-from drivers.base import VoltageLimits
+from drivers.base import SERIAL_RETRY_S, SERIAL_STALE_S, SERIAL_WATCHDOG_MS, VoltageLimits
 from drivers.sim import Realism
 from heli_service.core.controller import ControllerParams
 from heli_service.core.model import HeliParams
@@ -134,11 +133,11 @@ class SerialConfig(_Section):
     port: str | None = None  #: e.g. /dev/ttyUSB0, or the path `heli emulator` prints
     baudrate: Annotated[int, Field(ge=1200)] = 1_000_000
     #: the device zeroes its outputs after this long without a valid command (host gone)
-    watchdog_ms: Annotated[int, Field(ge=1, le=65535)] = serial_daq.WATCHDOG_MS
+    watchdog_ms: Annotated[int, Field(ge=1, le=65535)] = SERIAL_WATCHDOG_MS
     #: no valid measurement this long after a command: the host stops safely (device gone)
-    stale_ms: Positive = serial_daq.STALE_S * 1e3
+    stale_ms: Positive = SERIAL_STALE_S * 1e3
     #: resend the last command when its answer is this late (a lost or corrupted frame)
-    retry_ms: Positive = serial_daq.RETRY_S * 1e3
+    retry_ms: Positive = SERIAL_RETRY_S * 1e3
 
 
 class QuanserConfig(_Section):

@@ -9,6 +9,10 @@ class ConfigError(HeliError):
     """A configuration file, override or option is malformed or out of range."""
 
 
+class EndpointUnreachable(ConfigError):
+    """Nothing listens at the Zenoh endpoint a client was told to connect to (yet)."""
+
+
 class DriverError(HeliError):
     """A plant driver could not be opened, or failed while running."""
 

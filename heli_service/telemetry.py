@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from heli_service.errors import ConfigError
+from heli_service.errors import ConfigError, EndpointUnreachable
 from heli_service.signals import COLUMN
 
 SCHEMA_NAME = "heli.state.v1"
@@ -164,13 +164,13 @@ def open_session(conf: zenoh.Config, what: str) -> zenoh.Session:
         return zenoh.open(conf)
     except Exception as exc:
         reason = _RUST_LOCATION.sub("", str(exc))  # "… at /root/.cargo/…/orchestrator.rs:447."
-        hint = (
-            " (is the service or router running and listening there? are the user, password"
-            " and TLS files right?)"
-            if "connect" in reason
-            else ""
-        )
-        raise ConfigError(f"cannot open the zenoh session for {what}: {reason}{hint}") from None
+        message = f"cannot open the zenoh session for {what}: {reason}"
+        if "connect" in reason:
+            raise EndpointUnreachable(
+                f"{message} (is the service or router running and listening there? are the"
+                " user, password and TLS files right?)"
+            ) from None
+        raise ConfigError(message) from None
 
 
 _RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?")
