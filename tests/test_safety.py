@@ -63,12 +63,12 @@ def test_a_stall_trips_a_safe_stop():
 
 
 def test_isolated_misses_over_a_long_run_do_not_trip():
-    """One 8 ms stall a second: more misses in total than the budget, never in one window.
+    """One 40 ms stall a second: more misses in total than the budget, never in one window.
 
-    Each stall makes ~8 late samples; the budget of 25 per 0.5 s leaves room for the misses
-    this kind of VM makes on its own (~0.2-1 % of samples, a few per window).
+    Each stall makes ~39 late samples; the budget of 100 per 0.5 s leaves room for the bursts
+    this kind of VM makes on its own (a 20 ms stall now and then: ~20 more in a window).
     """
-    cfg = realtime(6.0, deadline_miss_budget=25, deadline_miss_window_s=0.5)
-    result = run_experiment(cfg, taps=[StallingTap(0.008, every=1000, at=300)])
+    cfg = realtime(6.0, deadline_miss_budget=100, deadline_miss_window_s=0.5)
+    result = run_experiment(cfg, taps=[StallingTap(0.04, every=1000, at=300)])
     assert result.status == "completed", result.reason
-    assert result.deadline_misses > 30  # a lifetime budget of 25 would have stopped this run
+    assert result.deadline_misses > 150  # a lifetime budget of 100 would have stopped this run
