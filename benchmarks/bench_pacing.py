@@ -1,7 +1,7 @@
 """Benchmark: how the loop waits for its deadlines — spin tail and priority, side by side.
 
-Paces a bare loop at 1 kHz with the project's :class:`~heli_service.realtime.Pacer` (and
-:func:`~heli_service.realtime.realtime_thread`) under each setting, in one process, one
+Paces a bare loop at 1 kHz with the project's :class:`~heli_service.run.realtime.Pacer` (and
+:func:`~heli_service.run.realtime.realtime_thread`) under each setting, in one process, one
 after the other, with ~70 µs of work per sample as the control law costs, and prints per
 setting: lateness p50 / p99 / p99.9 / max, the share of samples written after the next
 deadline (a deadline miss), and the CPU share the loop used (1.00 = a whole core: a busy
@@ -22,7 +22,7 @@ import time
 import numpy as np
 from load import cpu_hog
 
-from heli_service.realtime import Pacer, realtime_thread
+from heli_service.run.realtime import Pacer, realtime_thread
 
 PERIOD_S = 1e-3
 WORK_S = 70e-6  #: per-sample work, about what the controller and the plant cost here

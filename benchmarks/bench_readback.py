@@ -14,10 +14,10 @@ import time
 from pathlib import Path
 
 from heli_service import config
-from heli_service.compare import from_recording
-from heli_service.loop import run_experiment
-from heli_service.readback import read_run
-from heli_service.recording import Recorder
+from heli_service.record.compare import from_recording
+from heli_service.record.readback import read_run
+from heli_service.record.writer import Recorder
+from heli_service.run.loop import run_experiment
 
 
 def main() -> None:

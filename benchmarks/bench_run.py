@@ -41,8 +41,8 @@ from heli_service.core.controller import (
 )
 from heli_service.core.model import HeliParams
 from heli_service.core.reference import RefSample
-from heli_service.loop import run_experiment
-from heli_service.recording import Recorder
+from heli_service.record.writer import Recorder
+from heli_service.run.loop import run_experiment
 
 TARGET_STEP_US = 20.0  # DESIGN §10: controller step ≲ 20 µs
 TARGET_RUN_S = 1.0  # a 20 s run simulated and recorded "well under" 1 s

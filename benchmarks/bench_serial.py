@@ -61,7 +61,7 @@ def children_cpu_s() -> float:
 
 def round_trips(port: str, n: int) -> np.ndarray:
     from drivers.serial_daq import SerialDriver
-    from heli_service.realtime import Pacer
+    from heli_service.run.realtime import Pacer
 
     driver = SerialDriver(port, 1e-3)
     try:
@@ -81,8 +81,8 @@ def round_trips(port: str, n: int) -> np.ndarray:
 
 def closed_loop(port: str, duration_s: float, priority: int, folder: Path):
     from heli_service import config
-    from heli_service.loop import run_experiment
-    from heli_service.recording import Recorder
+    from heli_service.record.writer import Recorder
+    from heli_service.run.loop import run_experiment
 
     cfg = config.load(
         overrides={

@@ -102,7 +102,7 @@ def main() -> None:
     add_load_options(parser)
     parser.add_argument("--no-budget", action="store_true", help="lift the deadline-miss budget")
     args = parser.parse_args()
-    from heli_service.readback import read_run
+    from heli_service.record.readback import read_run
 
     overrides: dict = {"run.realtime_priority": args.priority}
     if args.no_budget:

@@ -8,7 +8,7 @@ import sys
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from heli_service.realtime import DEFAULT_REALTIME_PRIORITY
+from heli_service.run.realtime import DEFAULT_REALTIME_PRIORITY
 
 
 def add_load_options(parser: argparse.ArgumentParser) -> None:

@@ -20,7 +20,7 @@ from heli_service.core.controller import ControllerParams
 from heli_service.core.model import HeliParams
 from heli_service.core.reference import Hold, Reference, Sine, Steps
 from heli_service.errors import ConfigError
-from heli_service.realtime import DEFAULT_REALTIME_PRIORITY
+from heli_service.run.realtime import DEFAULT_REALTIME_PRIORITY
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]

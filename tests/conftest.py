@@ -14,7 +14,7 @@ from typing import IO
 import pytest
 
 from heli_service import config
-from heli_service.loop import RunResult, run_experiment
+from heli_service.run.loop import RunResult, run_experiment
 
 ROOT = Path(__file__).resolve().parent.parent
 MISMATCH_TOML = ROOT / "tests" / "data" / "mismatch.toml"

@@ -12,7 +12,7 @@ import pytest
 from conftest import heli_exe
 from typer.testing import CliRunner
 
-from heli_service.cli import app
+from heli_service.cli.app import app
 
 runner = CliRunner()
 
@@ -171,7 +171,7 @@ def test_sigterm_stops_cleanly_with_a_complete_recording(tmp_path, cli_env):
     import signal
     import time
 
-    from heli_service.readback import read_run
+    from heli_service.record.readback import read_run
 
     target = tmp_path / "term.rrd"
     proc = subprocess.Popen(

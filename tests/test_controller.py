@@ -13,8 +13,8 @@ from heli_service.core import ppc
 from heli_service.core.controller import AdaptiveController, ControllerParams, _secant_slope
 from heli_service.core.reference import Sine
 from heli_service.errors import ConfigError
-from heli_service.loop import run_experiment
-from heli_service.signals import COLUMN
+from heli_service.run.loop import run_experiment
+from heli_service.run.schema import COLUMN
 
 TIMING = [COLUMN["period_s"], COLUMN["compute_s"], COLUMN["lateness_s"]]
 
@@ -167,7 +167,7 @@ class _RecordingDriver:
 
 
 def test_nan_measurement_trips_a_safe_stop():
-    from heli_service.loop import open_plant
+    from heli_service.run.loop import open_plant
 
     cfg = config.load(overrides={"run.duration_s": 1.0})
     driver = _RecordingDriver(open_plant(cfg), nan_at=300)

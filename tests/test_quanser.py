@@ -14,7 +14,7 @@ from drivers.calibration import PITCH_REST_RAD, EncoderCalibration
 from drivers.quanser import MISSING_SDK, QuanserHILDriver
 from heli_service import config
 from heli_service.errors import DriverError
-from heli_service.loop import run_experiment
+from heli_service.run.loop import run_experiment
 from tests.fake_quanser import Clock, FakeQuanserHardware, HILError
 
 PERIOD = 1e-3

@@ -18,9 +18,9 @@ from conftest import Lines, heli_exe
 from test_serial import RELAXED, Emulator
 from test_viewer import free_ports
 
-from heli_service.readback import read_run
-from heli_service.realtime import LIBC, Pacer, realtime_thread
-from heli_service.viewer import rerun_executable
+from heli_service.record.readback import read_run
+from heli_service.record.viewer import rerun_executable
+from heli_service.run.realtime import LIBC, Pacer, realtime_thread
 
 PERIOD_S = 1e-3
 

@@ -13,10 +13,10 @@ from rerun.chunk import RrdReader
 
 from heli_service import __version__, config
 from heli_service.errors import RecordingError
-from heli_service.loop import run_experiment
-from heli_service.readback import read_run
-from heli_service.recording import ENTITIES, Recorder
-from heli_service.signals import COLUMN
+from heli_service.record.readback import read_run
+from heli_service.record.writer import ENTITIES, Recorder
+from heli_service.run.loop import run_experiment
+from heli_service.run.schema import COLUMN
 
 CONTRACT = [
     "/tracking/pitch",
@@ -128,8 +128,8 @@ def test_a_killed_run_leaves_a_readable_partial_file(tmp_path):
 import os, signal
 from pathlib import Path
 from heli_service import config
-from heli_service.loop import run_experiment
-from heli_service.recording import Recorder
+from heli_service.run.loop import run_experiment
+from heli_service.record.writer import Recorder
 cfg = config.load(overrides={{"run.duration_s": 3.0, "run.realtime": True,
                              "safety.deadline_miss_budget": 10**6}})  # not under test
 rec = Recorder(Path({str(target)!r}), flush_interval_s=0.2)

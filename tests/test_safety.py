@@ -12,7 +12,7 @@ import pytest
 
 from heli_service import config
 from heli_service.errors import SafetyTrip
-from heli_service.loop import _Supervisor, run_experiment
+from heli_service.run.loop import _Supervisor, run_experiment
 
 
 class StallingTap:

@@ -16,7 +16,7 @@ import pytest
 from conftest import heli_exe
 from test_cli import assert_one_line_error
 
-from heli_service.readback import read_run
+from heli_service.record.readback import read_run
 
 RELAXED = Path(__file__).parent / "data" / "relaxed.toml"  # deadline misses are not under test
 

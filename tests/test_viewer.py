@@ -23,9 +23,9 @@ import pytest
 from conftest import heli_exe
 from PIL import Image
 
-from heli_service import viewer
 from heli_service.errors import HeliError
-from heli_service.recording import ENTITIES
+from heli_service.record import viewer
+from heli_service.record.writer import ENTITIES
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
@@ -355,7 +355,7 @@ def test_view_web_serves_until_sigterm(recording):
 
 def test_live_run_streams_to_the_web_viewer_while_writing_the_file(page, tmp_path):
     """``heli run --view --web``: the browser shows the run while it is being recorded."""
-    from heli_service.readback import read_run
+    from heli_service.record.readback import read_run
 
     web, grpc = free_ports(2)
     target = tmp_path / "live.rrd"

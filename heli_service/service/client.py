@@ -22,7 +22,7 @@ from typing import Any
 import zenoh
 
 from heli_service.errors import EndpointUnreachable, HeliError
-from heli_service.telemetry import (
+from heli_service.service.telemetry import (
     alive_key,
     cmd_key,
     decode_state,

@@ -22,7 +22,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from heli_service import config as config_mod
 from heli_service.config import Config, ReferenceConfig
 from heli_service.errors import HeliError
-from heli_service.loop import (
+from heli_service.record.writer import finite
+from heli_service.run.loop import (
     RunControl,
     RunResult,
     check_start,
@@ -30,8 +31,7 @@ from heli_service.loop import (
     open_plant,
     run_experiment,
 )
-from heli_service.recording import finite
-from heli_service.telemetry import (
+from heli_service.service.telemetry import (
     Telemetry,
     alive_key,
     cmd_key,
@@ -322,7 +322,7 @@ class Service:
         return watch
 
     def _run(self, cfg: Config, driver, info, control: RunControl, path: Path, watch) -> None:
-        from heli_service.recording import Recorder
+        from heli_service.record.writer import Recorder
 
         assert self.telemetry is not None
         self.log(

@@ -11,7 +11,7 @@ Keys, for a rig id ``<rig>``::
 
 State layout ``heli.state.v1``: one little-endian C struct per sample, ``struct`` format
 :data:`STATE_STRUCT` (an unsigned 64-bit ``step`` then float64s), fields in the order of
-:data:`STATE_FIELDS`, units as in :mod:`heli_service.signals`. The encoding of every sample
+:data:`STATE_FIELDS`, units as in :mod:`heli_service.run.schema`. The encoding of every sample
 is ``application/octet-stream;heli.state.v1`` and its attachment is the run id (UTF-8), so a
 subscriber in any language can decode it: 8 + 8·(n−1) bytes, no padding.
 
@@ -34,7 +34,7 @@ import numpy as np
 import zenoh
 
 from heli_service.errors import ConfigError, EndpointUnreachable
-from heli_service.signals import COLUMN
+from heli_service.run.schema import COLUMN
 
 SCHEMA_NAME = "heli.state.v1"
 STATE_FIELDS: tuple[str, ...] = (

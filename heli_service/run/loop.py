@@ -1,7 +1,7 @@
 """The sample loop: driver → controller → driver at a fixed rate, with taps for recording.
 
 Data flows one way. Each sample: read the driver, check safety, compute the control, write the
-driver, store one row of :data:`heli_service.signals.NAMES`. Taps (recording, telemetry) get
+driver, store one row of :data:`heli_service.run.schema.NAMES`. Taps (recording, telemetry) get
 blocks of finished rows and the events; they must not block. Every exit path (end of run,
 safety trip, stop, e-stop, driver fault, Ctrl-C) writes 0 V and closes every tap.
 """
@@ -30,8 +30,8 @@ from heli_service.config import Config
 from heli_service.core.controller import AdaptiveController
 from heli_service.core.metrics import run_metrics
 from heli_service.errors import ConfigError, DriverError, SafetyTrip
-from heli_service.realtime import Pacer, realtime_thread
-from heli_service.signals import COLUMN, WIDTH
+from heli_service.run.realtime import Pacer, realtime_thread
+from heli_service.run.schema import COLUMN, WIDTH
 
 REALTIME_SWITCH_INTERVAL_S = 100e-6
 MAX_SAMPLES = 3_600_000  # 1 h at 1 kHz: the in-memory result stays below ~0.7 GB
@@ -93,7 +93,7 @@ class RunResult:
     driver_stats: dict[str, Any] = field(default_factory=dict)  #: link counters (hardware)
 
     def column(self, name: str) -> np.ndarray:
-        """One signal by name (see :mod:`heli_service.signals`)."""
+        """One signal by name (see :mod:`heli_service.run.schema`)."""
         return self.samples[:, COLUMN[name]]
 
     @property

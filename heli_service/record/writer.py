@@ -25,7 +25,7 @@ import numpy as np
 import rerun as rr
 
 from heli_service.errors import RecordingError
-from heli_service.signals import COLUMN
+from heli_service.run.schema import COLUMN
 
 APPLICATION_ID = "heli_2dof"
 RECORDER_NICE = 10  #: niceness the recorder process adds to its own
@@ -229,7 +229,7 @@ class Recorder:
     """A loop tap writing one run to one ``.rrd``, with the single-run dashboard embedded.
 
     ``background=False`` sends each block inline (for runs as fast as possible). ``background=True``
-    hands blocks to a recorder *process* (``python -m heli_service.recording``, fed over a pipe): a
+    hands blocks to a recorder *process* (``python -m heli_service.record.writer``, fed over a pipe): a
     thread in the control process would hold the GIL for ~0.1 ms per ``send_columns`` call
     and delay the loop (p99 lateness 0.3 ms measured, against 0.07 ms without recording).
     The process also outlives a crash of the control process long enough to flush what it
@@ -295,7 +295,7 @@ class Recorder:
 
 
 class _WriterProcess:
-    """``python -m heli_service.recording`` fed over its stdin by a thread of ours.
+    """``python -m heli_service.record.writer`` fed over its stdin by a thread of ours.
 
     Frames are one kind byte (R rows, E event, C close) and a 4-byte little-endian length.
     The feeder thread only waits on a queue and writes to a pipe (both release the GIL).
@@ -313,7 +313,7 @@ class _WriterProcess:
             "props": props,
         }
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "heli_service.recording", json.dumps(args)],
+            [sys.executable, "-m", "heli_service.record.writer", json.dumps(args)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             # Its own process group: a Ctrl-C at the terminal (or a signal to the run's group)
@@ -423,7 +423,7 @@ def _serve_stdin(args: dict) -> int:
     # average (its input waits in a pipe and a queue), the loop has a deadline every sample.
     os.nice(RECORDER_NICE)
 
-    from heli_service.signals import WIDTH
+    from heli_service.run.schema import WIDTH
 
     writer = _Writer(
         args["run_id"], Path(args["partial"]), args["stream_urls"], args["flush_interval_s"]

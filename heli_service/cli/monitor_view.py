@@ -10,7 +10,7 @@ from rich.live import Live
 from rich.markup import escape
 from rich.table import Table
 
-from heli_service.client import MonitorStats
+from heli_service.service.client import MonitorStats
 
 REFRESH_S = 0.1
 

@@ -1,6 +1,6 @@
 """``heli view``: open recordings in the Rerun viewer (native, or served to a browser).
 
-The command body only; ``heli_service.cli`` registers it with ``app.command("view")(view)``.
+The command body only; ``heli_service.cli.app`` registers it with ``app.command("view")(view)``.
 Errors are :class:`HeliError` (one line, exit 2, printed by ``cli.main``); a web server that
 dies while serving is reported here as one ``error:`` line with exit code 1.
 """
@@ -15,7 +15,7 @@ from typing import Annotated
 
 import typer
 
-from heli_service.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, open_native, serve_web
+from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, open_native, serve_web
 
 #: How often the wait for Ctrl-C / SIGTERM also checks that the server is alive [s].
 POLL_S = 0.2

@@ -24,8 +24,8 @@ from rich.table import Table
 from heli_service import config as config_mod
 from heli_service.core.metrics import METRIC_NAMES
 from heli_service.errors import ConfigError, HeliError
-from heli_service.loop import RunControl, RunResult, new_run_info, run_experiment
-from heli_service.realtime import DEFAULT_REALTIME_PRIORITY
+from heli_service.run.loop import RunControl, RunResult, new_run_info, run_experiment
+from heli_service.run.realtime import DEFAULT_REALTIME_PRIORITY
 
 app = typer.Typer(
     help="Run, record and compare adaptive controllers on the Quanser 2-DOF helicopter.",
@@ -128,7 +128,7 @@ def metrics_table(metrics: dict[str, dict[str, float]], title: str) -> Table:
 
 
 def _result_json(result: RunResult) -> dict[str, Any]:
-    from heli_service.recording import finite
+    from heli_service.record.writer import finite
 
     return finite(
         {
@@ -168,7 +168,7 @@ def execute(
     stream_urls: tuple[str, ...] = (),
 ) -> RunResult:
     """Run one experiment, recorded as configured (unless ``recording`` is False)."""
-    from heli_service.recording import Recorder
+    from heli_service.record.writer import Recorder
 
     info = new_run_info(cfg, cfg.plant.kind)
     taps = []
@@ -369,7 +369,7 @@ def print_result(result: RunResult, as_json: bool) -> None:
 
 def _start_live_view(web: bool, web_port: int, grpc_port: int):
     """Start the viewer a live run streams to; returns (web server or None, stream URLs)."""
-    from heli_service import viewer
+    from heli_service.record import viewer
 
     if web or not viewer.has_display():
         if not web:
@@ -445,9 +445,9 @@ def compare(
     as_json: JsonOpt = False,
 ) -> None:
     """Compare runs with and without global PPC: one recording, a figure, metrics side by side."""
-    from heli_service import compare as cmp
-    from heli_service.figure import write_figure
-    from heli_service.recording import check_writable
+    from heli_service.record import compare as cmp
+    from heli_service.record.figure import write_figure
+    from heli_service.record.writer import check_writable
 
     label_list = [x.strip() for x in labels.split(",")] if labels else None
     if recordings:
@@ -508,7 +508,7 @@ def report(
     as_json: JsonOpt = False,
 ) -> None:
     """Metrics of a recording (every run in it, for a comparison recording)."""
-    from heli_service import compare as cmp
+    from heli_service.record import compare as cmp
 
     runs = cmp.load_recordings([recording])
     if as_json:
@@ -540,8 +540,8 @@ PasswordOpt = Annotated[
 
 
 def _endpoint(connect: str, rig: str | None, zenoh_cfg: Path | None, user, password):
-    from heli_service.client import Endpoint
-    from heli_service.telemetry import DEFAULT_RIG, check_rig
+    from heli_service.service.client import Endpoint
+    from heli_service.service.telemetry import DEFAULT_RIG, check_rig
 
     return Endpoint(connect, check_rig(rig or DEFAULT_RIG), zenoh_cfg, user, password)
 
@@ -563,8 +563,8 @@ def serve(
     zenoh_cfg: ZenohConfigOpt = None,
 ) -> None:
     """Run the rig's Zenoh control service until Ctrl-C or SIGTERM."""
-    from heli_service.service import Service
-    from heli_service.telemetry import DEFAULT_ENDPOINT, DEFAULT_RIG, check_rig
+    from heli_service.service.server import Service
+    from heli_service.service.telemetry import DEFAULT_ENDPOINT, DEFAULT_RIG, check_rig
 
     base = config_mod.load(config_file)
     service_cfg = base.service
@@ -619,7 +619,7 @@ def router(
     zenoh_cfg: ZenohConfigOpt = None,
 ) -> None:
     """A Zenoh router: every `heli serve --connect` joins it, clients reach every rig through it."""
-    from heli_service.telemetry import open_session, zenoh_config
+    from heli_service.service.telemetry import open_session, zenoh_config
 
     stop = stop_on_signals()
     conf = zenoh_config(mode="router", listen=listen, config_file=zenoh_cfg)
@@ -639,7 +639,7 @@ def rigs(
     timeout: Annotated[float, typer.Option(help="How long to collect answers [s].")] = 2.0,
 ) -> None:
     """List the rigs whose `heli serve` is alive behind an endpoint (a service or a router)."""
-    from heli_service.client import CommandError, alive_rigs
+    from heli_service.service.client import CommandError, alive_rigs
 
     found = alive_rigs(_endpoint(connect, None, zenoh_cfg, user, password), timeout)
     if not found:
@@ -666,8 +666,8 @@ def monitor(
     Waits for a service that is not up yet (or went away). With --json, samples are JSON
     lines on stdout and run-state changes are lines on stderr.
     """
-    from heli_service.client import monitor as run_monitor
-    from heli_service.monitor_view import LiveView
+    from heli_service.cli.monitor_view import LiveView
+    from heli_service.service.client import monitor as run_monitor
 
     endpoint = _endpoint(connect, rig, zenoh_cfg, user, password)
     if as_json:
@@ -731,8 +731,8 @@ def cmd(
     ] = False,
 ) -> None:
     """Send an operator command to a running `heli serve` and print its reply."""
-    from heli_service.client import attached_start, command
-    from heli_service.service import OPS
+    from heli_service.service.client import attached_start, command
+    from heli_service.service.server import OPS
 
     if op not in OPS:
         raise ConfigError(f"unknown command '{op}'; use one of: {', '.join(OPS)}")
@@ -814,7 +814,7 @@ def emulator(
         calibration=cfg.plant.calibration.build(),
         seed=seed or 0,
     )
-    from heli_service.realtime import realtime_thread
+    from heli_service.run.realtime import realtime_thread
 
     print(device.open(), flush=True)
     stop = stop_on_signals()
@@ -826,7 +826,7 @@ def emulator(
 
 
 def _register_view() -> None:
-    from heli_service.cli_view import view
+    from heli_service.cli.view import view
 
     app.command("view")(view)
 
@@ -857,7 +857,7 @@ def main() -> None:
         say_error(f"{exc.format_message()} (see --help)")
         sys.exit(EXIT_BAD_INPUT)
     except HeliError as exc:
-        from heli_service.client import CommandError
+        from heli_service.service.client import CommandError
 
         say_error(str(exc))
         sys.exit(EXIT_RUN_FAILED if isinstance(exc, CommandError) else EXIT_BAD_INPUT)

@@ -1,7 +1,7 @@
 """Comparing runs: with vs without global PPC, re-run on identical conditions or read back.
 
 A comparison is a list of :class:`RunView` (label + sample table + events + provenance), made
-either from fresh :class:`~heli_service.loop.RunResult` s or from recordings. From it come one
+either from fresh :class:`~heli_service.run.loop.RunResult` s or from recordings. From it come one
 comparison recording (each run under ``/runs/<label>/`` with the contract's sub-paths), the
 metrics side by side with their ratios, and a figure in the manner of the seed's Figures 3/4.
 The Rerun viewer cannot overlay two files, hence one recording with re-prefixed paths.
@@ -23,9 +23,8 @@ import numpy as np
 from heli_service.config import Config
 from heli_service.core.metrics import AXES, METRIC_NAMES, run_metrics
 from heli_service.errors import ConfigError, RecordingError
-from heli_service.loop import RunResult
-from heli_service.readback import RUNS_ROOT, RecordedRun, read_runs
-from heli_service.recording import (
+from heli_service.record.readback import RUNS_ROOT, RecordedRun, read_runs
+from heli_service.record.writer import (
     PARTIAL_SUFFIX,
     check_writable,
     close_stream,
@@ -39,7 +38,8 @@ from heli_service.recording import (
     send_rows,
     send_styles,
 )
-from heli_service.signals import COLUMN
+from heli_service.run.loop import RunResult
+from heli_service.run.schema import COLUMN
 
 LABEL_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
 _FUNNEL_AXIS = re.compile(r"^\[funnel\] (pitch|yaw)\b")
@@ -50,7 +50,7 @@ class RunView:
     """One run as a comparison sees it."""
 
     label: str
-    samples: np.ndarray  #: (n, WIDTH) rows, see :mod:`heli_service.signals`
+    samples: np.ndarray  #: (n, WIDTH) rows, see :mod:`heli_service.run.schema`
     events: list[tuple[float, int, str]]  #: (time [s], step, text)
     properties: dict[str, Any]  #: the ``heli`` recording properties
     result: dict[str, Any] = field(default_factory=dict)  #: the ``result`` properties

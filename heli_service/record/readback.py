@@ -1,7 +1,7 @@
 """Read a heli recording back into the loop's row table (rerun-sdk 0.41 ``RrdReader``).
 
-The inverse of :mod:`heli_service.recording`: the entity contract is mapped back to the
-signal columns of :mod:`heli_service.signals`, so metrics, reports and comparisons run on
+The inverse of :mod:`heli_service.record.writer`: the entity contract is mapped back to the
+signal columns of :mod:`heli_service.run.schema`, so metrics, reports and comparisons run on
 exactly the numbers the loop produced.
 """
 
@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 
 from heli_service.errors import RecordingError
-from heli_service.recording import ENTITIES, EVENTS_ENTITY, FUNNEL_ENTITIES, property_name
-from heli_service.signals import COLUMN, WIDTH
+from heli_service.record.writer import ENTITIES, EVENTS_ENTITY, FUNNEL_ENTITIES, property_name
+from heli_service.run.schema import COLUMN, WIDTH
 
 SCALARS = "Scalars:scalars"
 

@@ -1,0 +1,1 @@
+"""Rerun recordings: the entity contract, writing, reading back, comparing, viewing."""

@@ -1,0 +1,1 @@
+"""One run: the signal table, the result, the plant it runs on, safety and the sample loop."""

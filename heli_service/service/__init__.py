@@ -1,0 +1,1 @@
+"""The rig's Zenoh service: its protocol, the run manager, telemetry, and the clients."""
