@@ -1,0 +1,239 @@
+"""``heli run``: one experiment on the simulator or the rig, recorded, its metrics printed."""
+
+from __future__ import annotations
+
+import json
+import signal
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from heli_service import config as config_mod
+from heli_service.cli.common import (
+    EXIT_INTERRUPTED,
+    EXIT_RUN_FAILED,
+    ConfigOpt,
+    DurationOpt,
+    JsonOpt,
+    PlantOpt,
+    PortOpt,
+    RateOpt,
+    RealtimeOpt,
+    SeedOpt,
+    SetOpt,
+    X0Opt,
+    YesOpt,
+    confirm_hardware,
+    err,
+    experiment_config,
+    metrics_table,
+    out,
+    say_error,
+    say_note,
+    stop_on_signals,
+)
+from heli_service.errors import ConfigError
+from heli_service.run.loop import RunControl, RunResult, new_run_info, run_experiment
+
+
+def _result_json(result: RunResult) -> dict[str, Any]:
+    from heli_service.record.writer import finite
+
+    return finite(
+        {
+            "run_id": result.info.run_id,
+            "variant": result.info.variant,
+            "plant": result.info.plant_kind,
+            "status": result.status,
+            "reason": result.reason,
+            "samples": len(result.samples),
+            "wall_s": result.wall_s,
+            "deadline_misses": result.deadline_misses,
+            "lateness": result.lateness(),
+            "recording": result.recording_path,
+            "driver": result.driver_stats,
+            "metrics": result.metrics,
+        }
+    )
+
+
+def _install_signal_handlers(control: RunControl) -> None:
+    def handle(signum: int, _frame: object) -> None:
+        name = signal.Signals(signum).name
+        if control.stopping and signum == signal.SIGINT:
+            raise KeyboardInterrupt  # a second Ctrl-C: give up on the graceful stop
+        control.stop(f"{name} received")
+
+    signal.signal(signal.SIGINT, handle)
+    signal.signal(signal.SIGTERM, handle)
+
+
+def execute(
+    cfg: config_mod.Config,
+    *,
+    record: Path | None,
+    show_progress: bool,
+    recording: bool = True,
+    stream_urls: tuple[str, ...] = (),
+) -> RunResult:
+    """Run one experiment, recorded as configured (unless ``recording`` is False)."""
+    from heli_service.record.writer import Recorder
+
+    info = new_run_info(cfg, cfg.plant.kind)
+    taps = []
+    if recording and cfg.recording.enabled:
+        if record is None:
+            folder = Path(cfg.recording.dir)
+            folder.mkdir(parents=True, exist_ok=True)
+            record = folder / f"{info.run_id}.rrd"
+        taps.append(
+            Recorder(
+                record,
+                flush_interval_s=cfg.recording.flush_interval_s,
+                background=cfg.realtime,
+                stream_urls=stream_urls,
+            )
+        )
+    control = RunControl()
+    _install_signal_handlers(control)
+    progress = Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total} samples"),
+        TimeRemainingColumn(),
+        console=err,
+        transient=True,
+        disable=not (show_progress and err.is_terminal),
+    )
+    with progress:
+        task = progress.add_task(f"{info.variant} on {cfg.plant.kind}", total=None)
+
+        def report(done: int, total: int) -> None:
+            progress.update(task, completed=done, total=total)
+
+        return run_experiment(
+            cfg, taps=taps, control=control, progress=report, info=info, notice=say_note
+        )
+
+
+def run(
+    ppc: Annotated[
+        bool, typer.Option("--ppc/--no-ppc", help="With global PPC (default) or the ablation.")
+    ] = True,
+    duration: DurationOpt = None,
+    rate: RateOpt = None,
+    config_file: ConfigOpt = None,
+    record: Annotated[
+        Path | None, typer.Option(help="Recording file (default: recordings/<run id>.rrd).")
+    ] = None,
+    no_record: Annotated[
+        bool, typer.Option("--no-record", help="Do not write a recording.")
+    ] = False,
+    realtime: RealtimeOpt = False,
+    x0: X0Opt = None,
+    seed: SeedOpt = None,
+    plant: PlantOpt = None,
+    port: PortOpt = None,
+    yes: YesOpt = False,
+    set_: SetOpt = None,
+    as_json: JsonOpt = False,
+    view: Annotated[
+        bool, typer.Option("--view", help="Stream live to a viewer while writing the file.")
+    ] = False,
+    web: Annotated[
+        bool, typer.Option("--web", help="With --view: serve the web viewer on 127.0.0.1.")
+    ] = False,
+    view_port: Annotated[int, typer.Option(help="With --view --web: HTTP port.")] = 9090,
+    view_grpc_port: Annotated[
+        int, typer.Option(help="With --view: the viewer's gRPC port.")
+    ] = 9876,
+) -> None:
+    """Run one experiment (the paper's scenario in simulation by default) and print its metrics."""
+    extra: dict[str, Any] = {"run.global_ppc": ppc}
+    if no_record:
+        extra["recording.enabled"] = False
+    cfg = experiment_config(
+        config_file,
+        set_,
+        duration=duration,
+        rate=rate,
+        realtime=realtime,
+        x0=x0,
+        seed=seed,
+        plant=plant,
+        port=port,
+        extra=extra,
+    )
+    confirm_hardware(cfg, yes)
+    live = None
+    sinks: tuple = ()
+    if view and no_record:
+        raise ConfigError("--view streams the recording; drop --no-record")
+    if view:
+        live, sinks = _start_live_view(web, view_port, view_grpc_port)
+    try:
+        result = execute(cfg, record=record, show_progress=not as_json, stream_urls=sinks)
+        print_result(result, as_json)
+        if live is not None:
+            _serve_until_interrupted(live)
+    finally:
+        if live is not None:
+            live.stop()
+    finish(result)
+
+
+def print_result(result: RunResult, as_json: bool) -> None:
+    """The end of a run: its metrics table and figures, or the result as JSON."""
+    if as_json:
+        out.print_json(json.dumps(_result_json(result)))
+        return
+    out.print(metrics_table(result.metrics, f"run {result.info.run_id} — {result.status}"))
+    speed = len(result.samples) / result.wall_s if result.wall_s > 0 else float("inf")
+    out.print(
+        f"{len(result.samples)} samples in {result.wall_s:.2f} s ({speed:,.0f} samples/s), "
+        f"deadline misses {result.deadline_misses}"
+    )
+    if result.realtime:
+        late = result.lateness()
+        out.print(
+            f"loop lateness p50 {late['p50_s'] * 1e6:.0f} µs, p99 {late['p99_s'] * 1e6:.0f} µs, "
+            f"max {late['max_s'] * 1e6:.0f} µs"
+        )
+    if result.recording_path:
+        out.print(f"recording: {result.recording_path}")
+
+
+def _start_live_view(web: bool, web_port: int, grpc_port: int):
+    """Start the viewer a live run streams to; returns (web server or None, stream URLs)."""
+    from heli_service.record import viewer
+
+    if web or not viewer.has_display():
+        if not web:
+            err.print("no display: serving the web viewer instead (--web)")
+        server = viewer.serve_web([], web_port=web_port, grpc_port=grpc_port, live=True)
+        print(f"web viewer: {server.url}", flush=True)
+        return server, (viewer.live_url(grpc_port),)
+    viewer.spawn_native_live(grpc_port)
+    return None, (viewer.live_url(grpc_port),)
+
+
+def _serve_until_interrupted(server) -> None:
+    """After a live run, keep the web viewer up (it holds the data) until Ctrl-C / SIGTERM."""
+    import time
+
+    stop = stop_on_signals()
+    err.print("run finished; the web viewer keeps serving it (Ctrl-C to stop)")
+    while not stop.is_set() and server.running():
+        time.sleep(0.2)
+
+
+def finish(result: RunResult) -> None:
+    """Exit with the code of how the run ended (0 completed or stopped, 130 Ctrl-C, else 1)."""
+    if result.status in ("completed", "stopped"):
+        return
+    if result.status == "interrupted":
+        raise typer.Exit(EXIT_INTERRUPTED)
+    say_error(f"run ended: {result.status}: {result.reason}")
+    raise typer.Exit(EXIT_RUN_FAILED)

@@ -1,0 +1,280 @@
+"""``heli serve``, ``router``, ``rigs``, ``monitor``, ``cmd``: the Zenoh service and its clients."""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from heli_service import config as config_mod
+from heli_service.cli.common import (
+    EXIT_RUN_FAILED,
+    ConfigOpt,
+    DurationOpt,
+    X0Opt,
+    err,
+    out,
+    parse_x0,
+    say_error,
+    stop_on_signals,
+)
+from heli_service.errors import ConfigError
+
+# -- the Zenoh service and its clients ------------------------------------------------------
+RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig id (default rig1).")]
+
+
+ConnectOpt = Annotated[
+    str,
+    typer.Option(
+        "--connect", help="Endpoint of the service or router (default tcp/127.0.0.1:7447)."
+    ),
+]
+
+
+ZenohConfigOpt = Annotated[
+    Path | None, typer.Option("--zenoh-config", help="Zenoh JSON5 config (auth, TLS, ACL).")
+]
+
+
+UserOpt = Annotated[str | None, typer.Option("--user", help="Zenoh user name (usrpwd auth).")]
+
+
+PasswordOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--password", envvar="HELI_ZENOH_PASSWORD", help="Zenoh password (or HELI_ZENOH_PASSWORD)."
+    ),
+]
+
+
+def endpoint_of(connect: str, rig: str | None, zenoh_cfg: Path | None, user, password):
+    """The endpoint the client options name (rig id checked, default rig1)."""
+    from heli_service.service.client import Endpoint
+    from heli_service.service.telemetry import DEFAULT_RIG, check_rig
+
+    return Endpoint(connect, check_rig(rig or DEFAULT_RIG), zenoh_cfg, user, password)
+
+
+def serve(
+    rig: RigOpt = None,
+    listen: Annotated[
+        str | None, typer.Option(help="Endpoint to listen on (default tcp/127.0.0.1:7447).")
+    ] = None,
+    recordings: Annotated[
+        Path | None, typer.Option(help="Folder for the recordings (default recordings/).")
+    ] = None,
+    connect: Annotated[
+        str | None,
+        typer.Option(help="Also join this `heli router` (several rigs behind one address)."),
+    ] = None,
+    config_file: ConfigOpt = None,
+    zenoh_cfg: ZenohConfigOpt = None,
+) -> None:
+    """Run the rig's Zenoh control service until Ctrl-C or SIGTERM."""
+    from heli_service.service.server import Service
+    from heli_service.service.telemetry import DEFAULT_ENDPOINT, DEFAULT_RIG, check_rig
+
+    base = config_mod.load(config_file)
+    service_cfg = base.service
+    rig_id = check_rig(rig or service_cfg.rig or DEFAULT_RIG)
+    endpoint = listen or service_cfg.listen or DEFAULT_ENDPOINT
+    folder = recordings or Path(service_cfg.recordings or base.recording.dir)
+    zenoh_file = zenoh_cfg or (Path(service_cfg.zenoh_config) if service_cfg.zenoh_config else None)
+    service = Service(
+        base,
+        rig=rig_id,
+        listen=endpoint,
+        recordings=folder,
+        connect=connect or service_cfg.connect,
+        zenoh_config_file=zenoh_file,
+        config_file=config_file,
+        log=lambda line: print(f"heli serve: {line}", flush=True),
+    )
+
+    def handle(signum: int, _frame: object) -> None:
+        service.shutdown(f"{signal.Signals(signum).name} received")
+
+    signal.signal(signal.SIGINT, handle)
+    signal.signal(signal.SIGTERM, handle)
+    failure: list[BaseException] = []
+
+    def run_service() -> None:
+        try:
+            service.serve()
+        except BaseException as exc:  # reported on the main thread as one line
+            failure.append(exc)
+            service.ready.set()
+
+    thread = threading.Thread(target=run_service, name="heli-serve", daemon=True)
+    thread.start()
+    service.ready.wait()
+    if not failure:
+        out.print(
+            f"heli serve: rig {rig_id} on {endpoint}, recordings in {folder} (Ctrl-C to stop)"
+        )
+    while thread.is_alive():
+        thread.join(0.2)  # the main thread stays free for signals
+    if failure:
+        raise failure[0]
+    out.print("heli serve: stopped")
+
+
+def router(
+    listen: Annotated[
+        str, typer.Option(help="Endpoint to listen on, e.g. tcp/0.0.0.0:7447 for the lab.")
+    ] = "tcp/127.0.0.1:7447",
+    zenoh_cfg: ZenohConfigOpt = None,
+) -> None:
+    """A Zenoh router: every `heli serve --connect` joins it, clients reach every rig through it."""
+    from heli_service.service.telemetry import open_session, zenoh_config
+
+    stop = stop_on_signals()
+    conf = zenoh_config(mode="router", listen=listen, config_file=zenoh_cfg)
+    with open_session(conf, f"heli router on {listen}"):
+        out.print(f"heli router: listening on {listen} (Ctrl-C to stop)")
+        while not stop.wait(0.2):
+            pass
+    out.print("heli router: stopped")
+
+
+def rigs(
+    connect: ConnectOpt = "tcp/127.0.0.1:7447",
+    zenoh_cfg: ZenohConfigOpt = None,
+    user: UserOpt = None,
+    password: PasswordOpt = None,
+    timeout: Annotated[float, typer.Option(help="How long to collect answers [s].")] = 2.0,
+) -> None:
+    """List the rigs whose `heli serve` is alive behind an endpoint (a service or a router)."""
+    from heli_service.service.client import CommandError, alive_rigs
+
+    found = alive_rigs(endpoint_of(connect, None, zenoh_cfg, user, password), timeout)
+    if not found:
+        raise CommandError(f"no heli service is alive behind {connect} (is `heli serve` running?)")
+    for rig_id in found:
+        out.print(rig_id)
+
+
+def monitor(
+    rig: RigOpt = None,
+    connect: ConnectOpt = "tcp/127.0.0.1:7447",
+    zenoh_cfg: ZenohConfigOpt = None,
+    user: UserOpt = None,
+    password: PasswordOpt = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Decoded samples as JSON lines.")] = False,
+    count: Annotated[int | None, typer.Option(help="Stop after N samples.", min=1)] = None,
+    timeout: Annotated[
+        float | None, typer.Option(help="Give up when no sample came for this long [s].")
+    ] = None,
+) -> None:
+    """Watch a rig live: run state, angles, errors against the funnel, voltages, ‖Ŵ‖, gaps.
+
+    Waits for a service that is not up yet (or went away). With --json, samples are JSON
+    lines on stdout and run-state changes are lines on stderr.
+    """
+    from heli_service.cli.monitor_view import LiveView
+    from heli_service.service.client import monitor as run_monitor
+
+    endpoint = endpoint_of(connect, rig, zenoh_cfg, user, password)
+    if as_json:
+
+        def emit(values, stats) -> None:
+            strict = {
+                k: v if not isinstance(v, float) or math.isfinite(v) else None
+                for k, v in values.items()
+            }  # JSON has no ∞: a funnel start's bound is null
+            sys.stdout.write(json.dumps(strict) + "\n")
+
+        def ready() -> None:
+            print(f"monitor: subscribed to heli/{endpoint.rig}/state", file=sys.stderr, flush=True)
+
+        def state(stats) -> None:
+            print(f"monitor: {stats.describe(endpoint.rig)}", file=sys.stderr, flush=True)
+
+        try:
+            run_monitor(
+                endpoint, emit, count=count, timeout_s=timeout, on_ready=ready, on_state=state
+            )
+        except KeyboardInterrupt:
+            pass
+        sys.stdout.flush()
+        return
+    view = LiveView(endpoint.rig, console=out)
+    with view:
+        try:
+            stats = run_monitor(
+                endpoint,
+                view.on_sample,
+                count=count,
+                timeout_s=timeout,
+                on_idle=view.on_idle,
+                on_state=view.on_state,
+            )
+        except KeyboardInterrupt:
+            return
+    out.print(f"{stats.received} samples received, {stats.gaps} gaps ({stats.missing} missing)")
+
+
+def cmd(
+    op: Annotated[str, typer.Argument(help="start | stop | estop | status | reference")],
+    body: Annotated[str | None, typer.Option(help="JSON request body.")] = None,
+    duration: DurationOpt = None,
+    variant: Annotated[str | None, typer.Option(help="start: ppc or no_ppc.")] = None,
+    x0: X0Opt = None,
+    rig: RigOpt = None,
+    connect: ConnectOpt = "tcp/127.0.0.1:7447",
+    zenoh_cfg: ZenohConfigOpt = None,
+    user: UserOpt = None,
+    password: PasswordOpt = None,
+    timeout: Annotated[float, typer.Option(help="Reply timeout [s].")] = 10.0,
+    attach: Annotated[
+        bool,
+        typer.Option(
+            "--attach",
+            help="start: stay with the run until it ends; it e-stops if this client goes away.",
+        ),
+    ] = False,
+) -> None:
+    """Send an operator command to a running `heli serve` and print its reply."""
+    from heli_service.service.client import attached_start, command
+    from heli_service.service.server import OPS
+
+    if op not in OPS:
+        raise ConfigError(f"unknown command '{op}'; use one of: {', '.join(OPS)}")
+    data: dict[str, Any] = {}
+    if body is not None:
+        try:
+            data = json.loads(body)
+        except json.JSONDecodeError as exc:
+            raise ConfigError(f"--body is not JSON: {exc}") from None
+        if not isinstance(data, dict):
+            raise ConfigError("--body must be a JSON object")
+    if duration is not None:
+        data["duration_s"] = duration
+    if variant is not None:
+        data["variant"] = variant
+    if x0 is not None:
+        data["x0"] = list(parse_x0(x0))
+    endpoint = endpoint_of(connect, rig, zenoh_cfg, user, password)
+    if attach:
+        if op != "start":
+            raise ConfigError("--attach goes with `heli cmd start` only")
+
+        def started(reply: Any) -> None:
+            out.print_json(json.dumps(reply))
+            err.print("attached: Ctrl-C stops the run; if this client dies, the run e-stops")
+
+        last = attached_start(endpoint, data, timeout, on_started=started)
+        out.print_json(json.dumps({"last_run": last}))
+        if last.get("status") not in ("completed", "stopped"):
+            say_error(f"run ended: {last.get('status')}: {last.get('reason')}")
+            raise typer.Exit(EXIT_RUN_FAILED)
+        return
+    reply = command(endpoint, op, data if (data or op in ("start", "reference")) else None, timeout)
+    out.print_json(json.dumps(reply))
