@@ -11,19 +11,7 @@ from collections.abc import Sequence
 
 import rerun.blueprint as rrb
 
-#: Panel title → (sub-path under a run, y range or None for automatic).
-PANELS: tuple[tuple[str, str, tuple[float, float] | None], ...] = (
-    ("(a) pitch θ vs θ_d [rad]", "tracking/pitch", None),
-    ("(a) yaw φ vs φ_d [rad]", "tracking/yaw", None),
-    ("(b) pitch error e_θ, ±I(ω) [rad]", "error/pitch", (-0.3, 0.3)),
-    ("(b) yaw error e_φ, ±I(ω) [rad]", "error/yaw", (-0.3, 0.3)),
-    ("(c) control v [V] (zoomed to ±3·24 V)", "control/v", (-72.0, 72.0)),
-    ("(d) applied U(v) [V]", "control/u", (-26.0, 26.0)),
-    ("NN weight norm ‖Ŵ‖_F", "nn/weight_norm", None),
-    ("adaptive Ξ̂", "adaptive/xi_hat", None),
-    ("Ψ (|Ψ| < 1 inside the funnel)", "ppc/psi", (-1.05, 1.05)),
-    ("loop timing [s]", "timing", None),
-)
+from heli_service.record.contract import PANELS
 
 
 def _axis(y_range: tuple[float, float] | None) -> rrb.ScalarAxis | None:

@@ -14,7 +14,8 @@ from typing import IO
 import pytest
 
 from heli_service import config
-from heli_service.run.loop import RunResult, run_experiment
+from heli_service.run.loop import run_experiment
+from heli_service.run.result import RunResult
 
 ROOT = Path(__file__).resolve().parent.parent
 MISMATCH_TOML = ROOT / "tests" / "data" / "mismatch.toml"

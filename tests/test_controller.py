@@ -167,7 +167,7 @@ class _RecordingDriver:
 
 
 def test_nan_measurement_trips_a_safe_stop():
-    from heli_service.run.loop import open_plant
+    from heli_service.run.plant import open_plant
 
     cfg = config.load(overrides={"run.duration_s": 1.0})
     driver = _RecordingDriver(open_plant(cfg), nan_at=300)

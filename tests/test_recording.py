@@ -13,8 +13,9 @@ from rerun.chunk import RrdReader
 
 from heli_service import __version__, config
 from heli_service.errors import RecordingError
+from heli_service.record.contract import ENTITIES
 from heli_service.record.readback import read_run
-from heli_service.record.writer import ENTITIES, Recorder
+from heli_service.record.writer import Recorder
 from heli_service.run.loop import run_experiment
 from heli_service.run.schema import COLUMN
 

@@ -12,7 +12,7 @@ import pytest
 
 from heli_service import config
 from heli_service.errors import SafetyTrip
-from heli_service.run.loop import _Supervisor, run_experiment
+from heli_service.run.loop import Supervisor, run_experiment
 
 
 class StallingTap:
@@ -47,7 +47,7 @@ def realtime(duration_s: float, **safety) -> config.Config:
 
 
 def test_the_window_counts_only_recent_misses():
-    supervisor = _Supervisor(realtime(1.0, deadline_miss_budget=3, deadline_miss_window_s=1.0))
+    supervisor = Supervisor(realtime(1.0, deadline_miss_budget=3, deadline_miss_window_s=1.0))
     for t in (0.0, 0.1, 0.2, 1.05, 1.1):  # at 1.05 the miss at 0.0 has left the window
         supervisor.deadline_missed(t)
     with pytest.raises(SafetyTrip, match="4 deadline misses within 1 s exceed the budget of 3"):

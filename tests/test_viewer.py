@@ -25,7 +25,7 @@ from PIL import Image
 
 from heli_service.errors import HeliError
 from heli_service.record import viewer
-from heli_service.record.writer import ENTITIES
+from heli_service.record.contract import ENTITIES
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [

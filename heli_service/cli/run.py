@@ -35,7 +35,8 @@ from heli_service.cli.common import (
     stop_on_signals,
 )
 from heli_service.errors import ConfigError
-from heli_service.run.loop import RunControl, RunResult, new_run_info, run_experiment
+from heli_service.run.loop import RunControl, run_experiment
+from heli_service.run.result import RunResult, new_run_info
 
 
 def _result_json(result: RunResult) -> dict[str, Any]:

@@ -23,9 +23,9 @@ import numpy as np
 from heli_service.config import Config
 from heli_service.core.metrics import AXES, METRIC_NAMES, run_metrics
 from heli_service.errors import ConfigError, RecordingError
-from heli_service.record.readback import RUNS_ROOT, RecordedRun, read_runs
+from heli_service.record.contract import PARTIAL_SUFFIX, RUNS_ROOT
+from heli_service.record.readback import RecordedRun, read_runs
 from heli_service.record.writer import (
-    PARTIAL_SUFFIX,
     check_writable,
     close_stream,
     event_text,
@@ -38,7 +38,7 @@ from heli_service.record.writer import (
     send_rows,
     send_styles,
 )
-from heli_service.run.loop import RunResult
+from heli_service.run.result import RunResult
 from heli_service.run.schema import COLUMN
 
 LABEL_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")

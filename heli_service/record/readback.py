@@ -16,7 +16,13 @@ from typing import Any
 import numpy as np
 
 from heli_service.errors import RecordingError
-from heli_service.record.writer import ENTITIES, EVENTS_ENTITY, FUNNEL_ENTITIES, property_name
+from heli_service.record.contract import (
+    ENTITIES,
+    EVENTS_ENTITY,
+    FUNNEL_ENTITIES,
+    RUNS_ROOT,
+    property_name,
+)
 from heli_service.run.schema import COLUMN, WIDTH
 
 SCALARS = "Scalars:scalars"
@@ -67,9 +73,6 @@ def _open(path: Path):
         raise RecordingError(
             f"{path} cannot be read as a Rerun recording (truncated, damaged or not an .rrd: {exc})"
         ) from None
-
-
-RUNS_ROOT = "runs"
 
 
 def read_runs(path: Path | str) -> list[RecordedRun]:

@@ -14,57 +14,30 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import queue
-import threading
 import time
 from collections.abc import Mapping
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import rerun as rr
 
 from heli_service.errors import RecordingError
+from heli_service.record.contract import (
+    APPLICATION_ID,
+    ENTITIES,
+    EVENT_LEVELS,
+    EVENTS_ENTITY,
+    FUNNEL_ENTITIES,
+    PARTIAL_SUFFIX,
+    RUN_PALETTES,
+    entity_path,
+    property_name,
+)
 from heli_service.run.schema import COLUMN
 
-APPLICATION_ID = "heli_2dof"
-RECORDER_NICE = 10  #: niceness the recorder process adds to its own
-PARTIAL_SUFFIX = ".partial"
-
-#: Entity → (signal columns, series names, colours). ``bound_*`` columns expand to ±I(ω).
-ENTITIES: Mapping[str, tuple[tuple[str, ...], tuple[str, ...], tuple[int, ...]]] = {
-    "tracking/pitch": (("pitch", "pitch_ref"), ("θ", "θ_d"), (0x1F77B4FF, 0x222222FF)),
-    "tracking/yaw": (("yaw", "yaw_ref"), ("φ", "φ_d"), (0xD62728FF, 0x222222FF)),
-    "error/pitch": (
-        ("e_pitch", "bound_pitch"),
-        ("e_θ", "+I", "−I"),
-        (0x1F77B4FF, 0x888888FF, 0x888888FF),
-    ),
-    "error/yaw": (
-        ("e_yaw", "bound_yaw"),
-        ("e_φ", "+I", "−I"),
-        (0xD62728FF, 0x888888FF, 0x888888FF),
-    ),
-    "state/rates": (
-        ("pitch_rate", "yaw_rate"),
-        ("θ̇", "φ̇"),
-        (0x1F77B4FF, 0xD62728FF),
-    ),  # extends the contract: the rates the controller saw
-    "control/v": (("v_p", "v_y"), ("v_p", "v_y"), (0x1F77B4FF, 0xD62728FF)),
-    "control/u": (("u_p", "u_y"), ("U_p", "U_y"), (0x1F77B4FF, 0xD62728FF)),
-    "nn/weight_norm": (("weight_norm",), ("‖Ŵ‖_F",), (0x2CA02CFF,)),
-    "adaptive/xi_hat": (("xi_hat_p", "xi_hat_y"), ("Ξ̂_p", "Ξ̂_y"), (0x1F77B4FF, 0xD62728FF)),
-    "ppc/psi": (("psi_p", "psi_y"), ("Ψ_p", "Ψ_y"), (0x1F77B4FF, 0xD62728FF)),
-    "timing": (
-        ("period_s", "compute_s", "lateness_s"),
-        ("period", "compute", "lateness"),
-        (0x9467BDFF, 0x8C564BFF, 0xE377C2FF),
-    ),
-}
-#: Entities whose second column is a funnel half-width, recorded as the pair +I, −I.
-FUNNEL_ENTITIES = frozenset({"error/pitch", "error/yaw"})
-EVENTS_ENTITY = "events"
-EVENT_LEVELS = {"fault": "ERROR", "estop": "ERROR", "funnel": "WARN", "saturation": "DEBUG"}
+if TYPE_CHECKING:  # the process module imports this one
+    from heli_service.record.process import RecorderProcess
 
 
 def entity_block(entity: str, rows: np.ndarray) -> np.ndarray:
@@ -105,15 +78,6 @@ def check_writable(path: Path) -> None:
             f"recording folder {folder} is not writable ({exc.strerror}); pick another --record path"
         ) from None
     probe.unlink()
-
-
-def entity_path(root: str, name: str) -> str:
-    """``/<root>/<name>``, or ``/<name>`` for a plain run (root "")."""
-    return f"/{root}/{name}" if root else f"/{name}"
-
-
-#: Per-run colours in a comparison: run i's pitch-like and yaw-like series (run 0 = defaults).
-RUN_PALETTES = ((0x1F77B4FF, 0xD62728FF), (0xFF7F0EFF, 0x9467BDFF), (0x2CA02CFF, 0x8C564BFF))
 
 
 def send_styles(rec: rr.RecordingStream, root: str = "", label: str = "", index: int = 0) -> None:
@@ -164,14 +128,6 @@ def send_event(
         entity_path(root, EVENTS_ENTITY),
         rr.TextLog(text, level=EVENT_LEVELS.get(kind, "INFO")),
     )
-
-
-def property_name(root: str, name: str) -> str:
-    """Property ``name`` of the run under ``root``: ``runs/ppc`` + ``heli`` → ``runs.ppc.heli``.
-
-    Rerun escapes '/' inside a property name, so the parts are joined with '.'.
-    """
-    return f"{root.replace('/', '.')}.{name}" if root else name
 
 
 def send_properties(rec: rr.RecordingStream, name: str, values: Mapping, root: str = "") -> None:
@@ -229,7 +185,7 @@ class Recorder:
     """A loop tap writing one run to one ``.rrd``, with the single-run dashboard embedded.
 
     ``background=False`` sends each block inline (for runs as fast as possible). ``background=True``
-    hands blocks to a recorder *process* (``python -m heli_service.record.writer``, fed over a pipe): a
+    hands blocks to a recorder *process* (``python -m heli_service.record.process``, fed over a pipe): a
     thread in the control process would hold the GIL for ~0.1 ms per ``send_columns`` call
     and delay the loop (p99 lateness 0.3 ms measured, against 0.07 ms without recording).
     The process also outlives a crash of the control process long enough to flush what it
@@ -250,19 +206,21 @@ class Recorder:
         self.flush_interval_s = flush_interval_s
         self.stream_urls = tuple(stream_urls)
         self.background = background
-        self._writer: _Writer | None = None
-        self._process: _WriterProcess | None = None
+        self._writer: StreamWriter | None = None
+        self._process: RecorderProcess | None = None
 
     # -- Tap interface ----------------------------------------------------------------------
     def on_start(self, run) -> None:
         props = run_properties(run)
         if not self.background:
-            self._writer = _Writer(
+            self._writer = StreamWriter(
                 run.run_id, self.partial, self.stream_urls, self.flush_interval_s
             )
             self._writer.start(props)
             return
-        self._process = _WriterProcess(
+        from heli_service.record.process import RecorderProcess
+
+        self._process = RecorderProcess(
             run.run_id, self.partial, self.stream_urls, self.flush_interval_s, props
         )
 
@@ -294,75 +252,7 @@ class Recorder:
         result.recording_path = str(self.path)
 
 
-class _WriterProcess:
-    """``python -m heli_service.record.writer`` fed over its stdin by a thread of ours.
-
-    Frames are one kind byte (R rows, E event, C close) and a 4-byte little-endian length.
-    The feeder thread only waits on a queue and writes to a pipe (both release the GIL).
-    """
-
-    def __init__(self, run_id, partial: Path, stream_urls, flush_interval_s: float, props) -> None:
-        import subprocess
-        import sys
-
-        args = {
-            "run_id": run_id,
-            "partial": str(partial),
-            "stream_urls": list(stream_urls),
-            "flush_interval_s": flush_interval_s,
-            "props": props,
-        }
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "heli_service.record.writer", json.dumps(args)],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            # Its own process group: a Ctrl-C at the terminal (or a signal to the run's group)
-            # goes to the run, which decides how it ends and then closes the recording.
-            process_group=0,
-        )
-        assert self.proc.stdin is not None and self.proc.stdout is not None
-        line = self.proc.stdout.readline()
-        if line.strip() != b"ready":
-            self.proc.kill()
-            raise RecordingError(f"the recorder process for {partial} did not start")
-        self._queue: queue.SimpleQueue = queue.SimpleQueue()
-        self._feeder = threading.Thread(target=self._feed, name="heli-recorder-feed", daemon=True)
-        self._feeder.start()
-
-    def send(self, kind: bytes, payload: bytes) -> None:
-        self._queue.put(kind + len(payload).to_bytes(4, "little") + payload)
-
-    def _feed(self) -> None:
-        stdin = self.proc.stdin
-        assert stdin is not None
-        while True:
-            frame = self._queue.get()
-            if frame is None:
-                break
-            try:
-                stdin.write(frame)
-                stdin.flush()
-            except (BrokenPipeError, ValueError):
-                break
-
-    def finish(self, props: dict) -> str | None:
-        self.send(b"C", json.dumps(props).encode())
-        self._queue.put(None)
-        self._feeder.join(60.0)
-        try:
-            if self.proc.stdin is not None:
-                self.proc.stdin.close()
-        except BrokenPipeError:
-            pass
-        try:
-            code = self.proc.wait(120.0)
-        except Exception:
-            self.proc.kill()
-            return "the recorder process did not finish"
-        return None if code == 0 else f"the recorder process exited with code {code}"
-
-
-class _Writer:
+class StreamWriter:
     """Owns the recording stream; used inline or inside the recorder process."""
 
     def __init__(self, run_id: str, partial: Path, stream_urls, flush_interval_s: float):
@@ -408,45 +298,6 @@ class _Writer:
         return self.error
 
 
-def _serve_stdin(args: dict) -> int:
-    """Body of the recorder process: write what stdin brings until "close" or end of file.
-
-    SIGINT and SIGTERM are ignored: the control process ends the run and then closes the
-    recording through stdin; if it dies, end of file closes the recording as it is.
-    """
-    import signal
-    import sys
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    # Below the control loop when both want a core: the recorder only has to keep up on
-    # average (its input waits in a pipe and a queue), the loop has a deadline every sample.
-    os.nice(RECORDER_NICE)
-
-    from heli_service.run.schema import WIDTH
-
-    writer = _Writer(
-        args["run_id"], Path(args["partial"]), args["stream_urls"], args["flush_interval_s"]
-    )
-    writer.start(args["props"])
-    sys.stdout.write("ready\n")
-    sys.stdout.flush()
-    stdin = sys.stdin.buffer
-    while True:
-        head = stdin.read(5)
-        if len(head) < 5:  # the control process is gone: keep what we have, no result
-            writer.finish(None)
-            return 3
-        payload = stdin.read(int.from_bytes(head[1:], "little"))
-        kind = head[:1]
-        if kind == b"R":
-            writer.handle("rows", np.frombuffer(payload).reshape(-1, WIDTH))
-        elif kind == b"E":
-            writer.handle("event", tuple(json.loads(payload)))
-        else:
-            return 0 if writer.finish(json.loads(payload)) is None else 1
-
-
 def finite(value):
     """JSON-safe copy: non-finite floats become None."""
     if isinstance(value, dict):
@@ -454,9 +305,3 @@ def finite(value):
     if isinstance(value, float) and not math.isfinite(value):
         return None
     return value
-
-
-if __name__ == "__main__":
-    import sys
-
-    sys.exit(_serve_stdin(json.loads(sys.argv[1])))

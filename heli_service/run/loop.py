@@ -12,40 +12,24 @@ import math
 import sys
 import threading
 import time
-import uuid
-from collections import deque
 from collections.abc import Callable, Sequence
 from contextlib import ExitStack
-from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from typing import Any, Protocol
 
 import numpy as np
 
 from drivers.base import Driver
-from drivers.calibration import PITCH_REST_RAD
-from drivers.sim import SimPlant
-from heli_service import __version__
 from heli_service.config import Config
 from heli_service.core.controller import AdaptiveController
 from heli_service.core.metrics import run_metrics
-from heli_service.errors import ConfigError, DriverError, SafetyTrip
+from heli_service.errors import DriverError, SafetyTrip
+from heli_service.run.plant import open_plant
 from heli_service.run.realtime import Pacer, realtime_thread
+from heli_service.run.result import Event, RunInfo, RunResult, new_run_info
+from heli_service.run.safety import Supervisor, check_start
 from heli_service.run.schema import COLUMN, WIDTH
 
 REALTIME_SWITCH_INTERVAL_S = 100e-6
-MAX_SAMPLES = 3_600_000  # 1 h at 1 kHz: the in-memory result stays below ~0.7 GB
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    """Something worth a line in the log: run start/end, funnel, saturation, fault, e-stop."""
-
-    step: int
-    time_s: float
-    kind: str
-    message: str
-    data: dict[str, Any] = field(default_factory=dict)
 
 
 class Tap(Protocol):
@@ -59,55 +43,6 @@ class Tap(Protocol):
     def on_block(self, rows: np.ndarray) -> None: ...
     def on_event(self, event: Event) -> None: ...
     def close(self, result: RunResult) -> None: ...
-
-
-@dataclass(frozen=True, slots=True)
-class RunInfo:
-    """Identity of a run, known before its first sample."""
-
-    run_id: str
-    started_utc: datetime
-    variant: str  #: "ppc" or "no_ppc"
-    plant_kind: str
-    config: Config
-    version: str = __version__
-
-    @property
-    def period_s(self) -> float:
-        return 1.0 / self.config.run.rate_hz
-
-
-@dataclass(slots=True)
-class RunResult:
-    """A finished run: the samples it took, its events, how it ended and its metrics."""
-
-    info: RunInfo
-    samples: np.ndarray  #: (n, WIDTH) rows in the order of ``signals.NAMES``
-    events: list[Event]
-    status: str  #: "completed", "stopped", "estopped", "tripped", "fault", "interrupted"
-    reason: str
-    wall_s: float
-    deadline_misses: int
-    metrics: dict[str, dict[str, float]]
-    recording_path: str | None = None
-    driver_stats: dict[str, Any] = field(default_factory=dict)  #: link counters (hardware)
-
-    def column(self, name: str) -> np.ndarray:
-        """One signal by name (see :mod:`heli_service.run.schema`)."""
-        return self.samples[:, COLUMN[name]]
-
-    @property
-    def realtime(self) -> bool:
-        """The run was paced to the wall clock (lateness and deadline misses mean something)."""
-        return self.info.config.realtime
-
-    def lateness(self) -> dict[str, float]:
-        """Loop lateness p50 / p99 / max [s] (0 for runs not paced to the wall clock)."""
-        late = self.column("lateness_s")
-        if len(late) == 0:
-            return {"p50_s": 0.0, "p99_s": 0.0, "max_s": 0.0}
-        p50, p99 = np.percentile(late, [50, 99])
-        return {"p50_s": float(p50), "p99_s": float(p99), "max_s": float(late.max())}
 
 
 class RunControl:
@@ -157,139 +92,6 @@ def _short(value: Any) -> str:
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
-def variant_label(global_ppc: bool) -> str:
-    """``ppc`` with global prescribed performance, ``no_ppc`` for the ablation."""
-    return "ppc" if global_ppc else "no_ppc"
-
-
-def new_run_info(cfg: Config, plant_kind: str) -> RunInfo:
-    """A readable, unique, time-sortable run id: ``20261213T080102Z-ppc-3fa2c1``."""
-    now = datetime.now(UTC)
-    variant = variant_label(cfg.run.global_ppc)
-    run_id = f"{now:%Y%m%dT%H%M%SZ}-{variant}-{uuid.uuid4().hex[:6]}"
-    return RunInfo(run_id, now, variant, plant_kind, cfg)
-
-
-def open_plant(cfg: Config) -> Driver:
-    """The driver for ``cfg.plant.kind``: the simulator, the serial DAQ or a Quanser card."""
-    plant = cfg.plant
-    period = 1.0 / cfg.run.rate_hz
-    limits = plant.voltage_limits()
-    if plant.kind == "sim":
-        return SimPlant(
-            plant.true_params(),
-            cfg.run.x0,
-            period,
-            limits=limits,
-            realism=plant.realism.build(),
-            substeps=plant.substeps,
-            seed=cfg.run.seed,
-        )
-    if plant.kind == "serial":
-        from drivers.serial_daq import SerialDriver
-
-        if not plant.serial.port:
-            raise ConfigError("--plant serial needs a port: --port PATH (or plant.serial.port)")
-        return SerialDriver(
-            plant.serial.port,
-            period,
-            limits=limits,
-            calibration=plant.calibration.build(),
-            velocity_cutoff_hz=plant.calibration.velocity_cutoff_hz,
-            watchdog_ms=plant.serial.watchdog_ms,
-            stale_s=plant.serial.stale_ms * 1e-3,
-            retry_s=plant.serial.retry_ms * 1e-3,
-            baudrate=plant.serial.baudrate,
-        )
-    if plant.kind == "quanser":
-        from drivers.quanser import QuanserHILDriver
-
-        q = plant.quanser
-        return QuanserHILDriver(
-            card_type=q.card_type,
-            card_id=q.card_id,
-            encoder_channels=q.encoder_channels,
-            analog_channels=q.analog_channels,
-            period_s=period,
-            limits=limits,
-            calibration=plant.calibration.build(),
-            velocity_cutoff_hz=plant.calibration.velocity_cutoff_hz,
-            watchdog_timeout_s=q.watchdog_s,
-            amplifier_gain=q.amplifier_gain,
-            dac_range_v=q.dac_range_v,
-        )
-    raise ConfigError(f"unknown plant '{plant.kind}'; use one of: sim, serial, quanser")
-
-
-def check_start(cfg: Config) -> None:
-    """Refuse a start outside the safety envelope before anything is energised.
-
-    On hardware x0 is whatever the rig is at: its first measurement is checked instead.
-    """
-    pitch, yaw = cfg.run.x0[0], cfg.run.x0[1]
-    s = cfg.safety
-    if cfg.plant.kind != "sim":
-        pitch = yaw = 0.0
-    if abs(pitch) > s.pitch_limit_rad:
-        raise ConfigError(
-            f"initial pitch {pitch:.3f} rad is outside the envelope ±{s.pitch_limit_rad:.3f} rad;"
-            " change --x0 or safety.pitch_limit_rad"
-        )
-    if abs(yaw) > s.yaw_limit_rad:
-        raise ConfigError(
-            f"initial yaw {yaw:.3f} rad is outside the envelope ±{s.yaw_limit_rad:.3f} rad;"
-            " change --x0 or safety.yaw_limit_rad"
-        )
-    if cfg.plant.kind == "sim" and cfg.plant.realism.mechanical_stop and pitch < PITCH_REST_RAD:
-        raise ConfigError(
-            f"initial pitch {pitch:.3f} rad is below the mechanical stop at {PITCH_REST_RAD:.4f}"
-            " rad; change --x0 or plant.realism.mechanical_stop"
-        )
-    n = round(cfg.run.duration_s * cfg.run.rate_hz)
-    if n > MAX_SAMPLES:
-        raise ConfigError(
-            f"run.duration_s × run.rate_hz = {n} samples exceeds {MAX_SAMPLES}; shorten the run"
-        )
-
-
-class _Supervisor:
-    """Safety checks applied every sample, in sim as on the rig (DESIGN §7)."""
-
-    def __init__(self, cfg: Config) -> None:
-        self.pitch_limit = cfg.safety.pitch_limit_rad
-        self.yaw_limit = cfg.safety.yaw_limit_rad
-        self.miss_budget = cfg.safety.deadline_miss_budget
-        self.miss_window_s = cfg.safety.deadline_miss_window_s
-        self._recent_misses: deque[float] = deque()  #: sample times of the misses in the window
-
-    def deadline_missed(self, t: float) -> None:
-        """Count a late sample at ``t`` [s]; SafetyTrip when the window holds too many."""
-        recent = self._recent_misses
-        recent.append(t)
-        while t - recent[0] >= self.miss_window_s:
-            recent.popleft()
-        if len(recent) > self.miss_budget:
-            raise SafetyTrip(
-                f"{len(recent)} deadline misses within {self.miss_window_s:g} s exceed the "
-                f"budget of {self.miss_budget} (safety.deadline_miss_budget)"
-            )
-
-    def check_measurement(
-        self, pitch: float, yaw: float, pitch_rate: float, yaw_rate: float
-    ) -> None:
-        if not (
-            math.isfinite(pitch)
-            and math.isfinite(yaw)
-            and math.isfinite(pitch_rate)
-            and math.isfinite(yaw_rate)
-        ):
-            raise SafetyTrip("measurement is not finite (NaN or inf)")
-        if abs(pitch) > self.pitch_limit:
-            raise SafetyTrip(f"pitch {pitch:.3f} rad left the envelope ±{self.pitch_limit:.3f} rad")
-        if abs(yaw) > self.yaw_limit:
-            raise SafetyTrip(f"yaw {yaw:.3f} rad left the envelope ±{self.yaw_limit:.3f} rad")
-
-
 def run_experiment(
     cfg: Config,
     *,
@@ -334,7 +136,7 @@ def run_experiment(
     next_hand = time.perf_counter() + hand_every_s
     controller = AdaptiveController(cfg.controller.build(cfg.run.global_ppc, cfg.run.seed), period)
     reference = cfg.reference.build()
-    supervisor = _Supervisor(cfg)
+    supervisor = Supervisor(cfg)
     rows = np.empty((total, WIDTH))
     events: list[Event] = []
     funnel_counts = [0, 0]

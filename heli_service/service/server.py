@@ -23,14 +23,10 @@ from heli_service import config as config_mod
 from heli_service.config import Config, ReferenceConfig
 from heli_service.errors import HeliError
 from heli_service.record.writer import finite
-from heli_service.run.loop import (
-    RunControl,
-    RunResult,
-    check_start,
-    new_run_info,
-    open_plant,
-    run_experiment,
-)
+from heli_service.run.loop import RunControl, run_experiment
+from heli_service.run.plant import open_plant
+from heli_service.run.result import RunResult, new_run_info
+from heli_service.run.safety import check_start
 from heli_service.service.telemetry import (
     Telemetry,
     alive_key,
