@@ -21,12 +21,11 @@ from heli_service.core.model import HeliParams
 from heli_service.core.reference import Hold, Reference, Sine, Steps
 from heli_service.errors import ConfigError
 from heli_service.run.realtime import DEFAULT_REALTIME_PRIORITY
+from heli_service.run.schema import PlantKind, is_realtime
 
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
-PlantKind = Literal["sim", "serial", "quanser"]
-HARDWARE_PLANTS = ("serial", "quanser")
 
 
 class _Section(BaseModel):
@@ -156,7 +155,7 @@ class QuanserConfig(_Section):
 class PlantConfig(_Section):
     """``[plant]``: which plant, its true parameters, limits and driver settings."""
 
-    kind: PlantKind = "sim"
+    kind: PlantKind = PlantKind.SIM
     substeps: Annotated[int, Field(ge=1, le=100)] = 1
     params: ModelParams = ModelParams()
     scale: ModelScale = ModelScale()
@@ -177,7 +176,7 @@ class PlantConfig(_Section):
             return self.limits.build()
         from drivers.base import RIG_LIMITS
 
-        return RIG_LIMITS if self.kind in HARDWARE_PLANTS else VoltageLimits()
+        return RIG_LIMITS if self.kind.hardware else VoltageLimits()
 
 
 class ControllerConfig(_Section):
@@ -323,7 +322,7 @@ class Config(_Section):
     @property
     def realtime(self) -> bool:
         """Paced to the wall clock: asked for (``run.realtime``), and always on hardware."""
-        return self.run.realtime or self.plant.kind in HARDWARE_PLANTS
+        return is_realtime(self.run.realtime, self.plant.kind)
 
 
 def describe(err: ValidationError, noun: str = "key") -> str:

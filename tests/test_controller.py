@@ -38,7 +38,7 @@ def test_paper_scenario_with_global_ppc(paper_ppc):
     e, bound = _abs_errors(r), _bounds(r)
     assert np.all(e < bound), "the error left the funnel ±I(ω)"
     assert e[t >= 2.0].max() < 1e-3
-    u = np.c_[r.column("u_p"), r.column("u_y")]
+    u = np.c_[r.column("u_pitch"), r.column("u_yaw")]
     assert np.abs(u).max() <= 24.0
     assert r.metrics["pitch"]["violations"] == 0 and r.metrics["yaw"]["time_in_bound"] == 1.0
 
@@ -53,7 +53,7 @@ def test_ablation_runs_on_identical_conditions(paper_ppc, paper_no_ppc):
     np.testing.assert_array_equal(a.column("pitch_ref"), b.column("pitch_ref"))
     np.testing.assert_array_equal(a.column("bound_yaw"), b.column("bound_yaw"))
     # ... and a different control law.
-    assert not np.allclose(a.column("v_p"), b.column("v_p"))
+    assert not np.allclose(a.column("v_pitch"), b.column("v_pitch"))
 
 
 def test_seeded_runs_are_deterministic():
@@ -115,7 +115,7 @@ def test_literal_seed_loses_the_helicopter_where_the_guard_does_not(monkeypatch)
     monkeypatch.setattr(AdaptiveController, "_surface", literal_surface)
     r = run_experiment(config.load(MISMATCH_TOML, {"run.x0": [-0.7, 3.0, 0.0, 0.0]}))
     assert r.status == "tripped" and "envelope" in r.reason
-    assert np.abs(r.column("psi_y")).max() > 1.0
+    assert np.abs(r.column("psi_yaw")).max() > 1.0
 
 
 def test_clamp_and_abort_policies():
@@ -125,7 +125,7 @@ def test_clamp_and_abort_policies():
     )
     actions = {ev.data["action"] for ev in clamp.events if ev.kind == "funnel"}
     assert actions == {"clamp"}
-    assert np.abs(np.c_[clamp.column("psi_p"), clamp.column("psi_y")]).max() <= 1 - 1e-3
+    assert np.abs(np.c_[clamp.column("psi_pitch"), clamp.column("psi_yaw")]).max() <= 1 - 1e-3
     abort = run_experiment(
         config.load(MISMATCH_TOML, {**base, "controller.funnel_policy": "abort"})
     )
@@ -234,5 +234,5 @@ def test_rig_like_sensing_still_tracks():
     assert r.status == "completed"
     t, e = r.column("time_s"), _abs_errors(r)
     assert e[t >= 2.0].max() < 1e-2
-    assert np.abs(r.column("u_y")).max() <= 15.0
+    assert np.abs(r.column("u_yaw")).max() <= 15.0
     assert np.all(e < _bounds(r))

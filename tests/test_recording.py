@@ -17,7 +17,7 @@ from heli_service.record.contract import ENTITIES
 from heli_service.record.readback import read_run
 from heli_service.record.writer import Recorder
 from heli_service.run.loop import run_experiment
-from heli_service.run.schema import COLUMN
+from heli_service.run.schema import COLUMN, EventKind
 
 CONTRACT = [
     "/tracking/pitch",
@@ -93,8 +93,13 @@ def test_samples_read_back_equal_what_the_loop_produced(recorded):
     np.testing.assert_array_equal(run.samples[:, exact], result.samples[:, exact])
     # time is stored as integer nanoseconds
     np.testing.assert_allclose(run.column("time_s"), result.column("time_s"), atol=1e-9)
-    assert any("run_started" in text for _, _, text in run.events)
-    assert any("run_stopped" in text for _, _, text in run.events)
+    # events come back typed: kind, step, message and data whole, time to the nanosecond
+    key = [(e.step, e.kind, e.message, dict(e.data)) for e in result.events]
+    assert [(e.step, e.kind, e.message, dict(e.data)) for e in run.events] == key
+    assert {e.kind for e in run.events} >= {EventKind.RUN_STARTED, EventKind.RUN_STOPPED}
+    np.testing.assert_allclose(
+        [e.time_s for e in run.events], [e.time_s for e in result.events], atol=1e-9
+    )
 
 
 def test_infinite_bound_at_the_funnel_start_is_a_gap_not_a_number(recorded):

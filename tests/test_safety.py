@@ -12,7 +12,8 @@ import pytest
 
 from heli_service import config
 from heli_service.errors import SafetyTrip
-from heli_service.run.loop import Supervisor, run_experiment
+from heli_service.run.loop import run_experiment
+from heli_service.run.safety import Supervisor
 
 
 class StallingTap:

@@ -17,6 +17,7 @@ from conftest import heli_exe
 from test_cli import assert_one_line_error
 
 from heli_service.record.readback import read_run
+from heli_service.run.schema import EventKind
 
 RELAXED = Path(__file__).parent / "data" / "relaxed.toml"  # deadline misses are not under test
 
@@ -99,7 +100,7 @@ def test_tracks_over_the_pty_with_encoder_quantisation(emulator, tmp_path, cli_e
     # angles are whole encoder counts from the −40.5° rest position
     counts = (run.column("pitch") - np.radians(-40.5)) * 4096 / (2 * np.pi)
     np.testing.assert_allclose(counts, np.round(counts), atol=1e-6)
-    assert np.abs(run.column("u_y")).max() <= 15.0  # the rig's yaw amplifier limit
+    assert np.abs(run.column("u_yaw")).max() <= 15.0  # the rig's yaw amplifier limit
     log = device.stop()
     assert "configured: 1000 Hz, watchdog 100 ms" in log and "applied v_pitch=" in log
 
@@ -117,7 +118,8 @@ def test_one_percent_corrupted_frames_are_rejected_and_the_run_continues(
     run = read_run(target)
     assert run.result["status"] == "completed"
     assert _late_error(run) < 1e-2
-    assert any("[driver]" in text and "frames_rejected" in text for _, _, text in run.events)
+    (driver,) = [e for e in run.events if e.kind is EventKind.DRIVER]
+    assert driver.data["frames_rejected"] > 0
     log = device.stop()
     rejected = [int(m) for m in re.findall(r"\((\d+) so far\): not applied", log)]
     assert rejected and rejected[-1] > 10  # the device refused corrupted commands too
@@ -167,7 +169,7 @@ def test_device_vanishing_mid_run(emulator, tmp_path, cli_env):
     assert done.returncode == 1
     run = read_run(target)  # readable up to the fault
     assert run.result["status"] == "fault" and 300 < len(run.samples) < 3000
-    for name in ("pitch", "yaw", "v_p", "v_y", "u_p", "u_y", "weight_norm"):
+    for name in ("pitch", "yaw", "v_pitch", "v_yaw", "u_pitch", "u_yaw", "weight_norm"):
         assert np.isfinite(run.column(name)).all(), name
 
 

@@ -24,6 +24,7 @@ from conftest import ROOT, Lines, heli_exe
 from test_cli import heli
 
 from heli_service.record.readback import read_run
+from heli_service.run.schema import EventKind
 from heli_service.service.telemetry import STATE_FIELDS
 
 SECURE = ROOT / "config" / "zenoh" / "service-secure.json5"
@@ -172,7 +173,7 @@ def test_schema_and_liveliness(server):
     with client(server.endpoint) as s:
         replies = list(s.get("heli/rig1/schema/state", timeout=5))
         layout = json.loads(replies[0].ok.payload.to_string())
-        assert layout["name"] == "heli.state.v1" and layout["fields"] == list(STATE_FIELDS)
+        assert layout["name"] == "heli.state.v2" and layout["fields"] == list(STATE_FIELDS)
         assert struct.calcsize(layout["struct"]) == 8 * len(layout["fields"])
         alive = [str(r.ok.key_expr) for r in s.liveliness().get("heli/*/alive/**", timeout=5)]
         assert alive == ["heli/rig1/alive/service"]
@@ -207,7 +208,7 @@ def test_estop_zeroes_the_next_voltage_and_ends_the_run(server):
         finally:
             sub.undeclare()
             ev_sub.undeclare()
-    u_p, u_y = STATE_FIELDS.index("u_p"), STATE_FIELDS.index("u_y")
+    u_p, u_y = STATE_FIELDS.index("u_pitch"), STATE_FIELDS.index("u_yaw")
     assert 1000 <= len(rows) < 10_000
     assert rows[-1][u_p] == 0.0 and rows[-1][u_y] == 0.0  # the e-stop sample applied 0 V
     assert rows[-2][u_p] != 0.0  # ... and the one before was still flying
@@ -259,7 +260,7 @@ def test_second_start_unknown_command_and_reference_limits(server):
         ok, err = ask(s, "stop", timeout=10)
         assert err is None and ok["last_run"]["status"] == "stopped"
     run = read_run(ok["last_run"]["recording"])
-    assert any("[reference]" in text for _, _, text in run.events)
+    assert any(e.kind is EventKind.REFERENCE for e in run.events)
     pitch_ref = run.column("pitch_ref")
     assert pitch_ref[-1] == pytest.approx(0.1)
 
@@ -317,8 +318,8 @@ def test_attached_operator_killed_the_run_estops(server):
     assert "operator link lost" in last["reason"]
     run = read_run(last["recording"])
     assert run.result["status"] == "estopped" and len(run.samples) < 30_000
-    assert run.column("u_p")[-1] == 0.0 and run.column("u_y")[-1] == 0.0
-    assert any("operator link lost" in text for _, _, text in run.events)
+    assert run.column("u_pitch")[-1] == 0.0 and run.column("u_yaw")[-1] == 0.0
+    assert any("operator link lost" in e.message for e in run.events)
 
 
 def test_attached_run_completes_or_stops_on_ctrl_c(server):

@@ -21,6 +21,7 @@ from rich.table import Table
 from heli_service import config as config_mod
 from heli_service.core.metrics import METRIC_NAMES
 from heli_service.errors import ConfigError
+from heli_service.run.schema import PlantKind
 
 out = Console(width=None if sys.stdout.isatty() else 160)  # tables stay whole in pipes and logs
 
@@ -148,9 +149,6 @@ SetOpt = Annotated[
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON.")]
 
 
-PLANTS = ("sim", "serial", "quanser")
-
-
 def experiment_config(
     config_file: Path | None,
     set_: list[str] | None,
@@ -178,8 +176,9 @@ def experiment_config(
     if seed is not None:
         overrides["run.seed"] = seed
     if plant is not None:
-        if plant not in PLANTS:
-            raise ConfigError(f"unknown plant '{plant}'; use one of: {', '.join(PLANTS)}")
+        if plant not in set(PlantKind):
+            kinds = ", ".join(PlantKind)
+            raise ConfigError(f"unknown plant '{plant}'; use one of: {kinds}")
         overrides["plant.kind"] = plant
     if port is not None:
         overrides["plant.serial.port"] = port
@@ -188,7 +187,7 @@ def experiment_config(
 
 def confirm_hardware(cfg: config_mod.Config, yes: bool) -> None:
     """Real hardware is energised only with --yes or an interactive yes."""
-    if cfg.plant.kind not in config_mod.HARDWARE_PLANTS or yes:
+    if not cfg.plant.kind.hardware or yes:
         return
     where = cfg.plant.serial.port if cfg.plant.kind == "serial" else cfg.plant.quanser.card_type
     if sys.stdin.isatty():

@@ -75,9 +75,9 @@ class LiveView:
         )
         table.add_row(escape("funnel ±I [rad]"), _num(v["bound_pitch"]), _num(v["bound_yaw"]))
         table.add_row("inside funnel", *("yes" if ok else "[red]NO[/red]" for ok in inside))
-        table.add_row(escape("v [V]"), _num(v["v_p"], digits=2), _num(v["v_y"], digits=2))
-        table.add_row(escape("U [V]"), _num(v["u_p"], digits=2), _num(v["u_y"], digits=2))
-        table.add_row("Ξ̂", _num(v["xi_hat_p"]), _num(v["xi_hat_y"]))
+        table.add_row(escape("v [V]"), _num(v["v_pitch"], digits=2), _num(v["v_yaw"], digits=2))
+        table.add_row(escape("U [V]"), _num(v["u_pitch"], digits=2), _num(v["u_yaw"], digits=2))
+        table.add_row("Ξ̂", _num(v["xi_hat_pitch"]), _num(v["xi_hat_yaw"]))
         table.add_section()
         table.add_row("‖Ŵ‖_F", _num(v["weight_norm"]), "")
         table.add_row(

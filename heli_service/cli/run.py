@@ -37,27 +37,7 @@ from heli_service.cli.common import (
 from heli_service.errors import ConfigError
 from heli_service.run.loop import RunControl, run_experiment
 from heli_service.run.result import RunResult, new_run_info
-
-
-def _result_json(result: RunResult) -> dict[str, Any]:
-    from heli_service.record.writer import finite
-
-    return finite(
-        {
-            "run_id": result.info.run_id,
-            "variant": result.info.variant,
-            "plant": result.info.plant_kind,
-            "status": result.status,
-            "reason": result.reason,
-            "samples": len(result.samples),
-            "wall_s": result.wall_s,
-            "deadline_misses": result.deadline_misses,
-            "lateness": result.lateness(),
-            "recording": result.recording_path,
-            "driver": result.driver_stats,
-            "metrics": result.metrics,
-        }
-    )
+from heli_service.run.schema import Status
 
 
 def _install_signal_handlers(control: RunControl) -> None:
@@ -188,7 +168,7 @@ def run(
 def print_result(result: RunResult, as_json: bool) -> None:
     """The end of a run: its metrics table and figures, or the result as JSON."""
     if as_json:
-        out.print_json(json.dumps(_result_json(result)))
+        out.print_json(json.dumps(result.to_json()))
         return
     out.print(metrics_table(result.metrics, f"run {result.info.run_id} — {result.status}"))
     speed = len(result.samples) / result.wall_s if result.wall_s > 0 else float("inf")
@@ -232,9 +212,9 @@ def _serve_until_interrupted(server) -> None:
 
 def finish(result: RunResult) -> None:
     """Exit with the code of how the run ended (0 completed or stopped, 130 Ctrl-C, else 1)."""
-    if result.status in ("completed", "stopped"):
+    if result.status.ok:
         return
-    if result.status == "interrupted":
+    if result.status is Status.INTERRUPTED:
         raise typer.Exit(EXIT_INTERRUPTED)
     say_error(f"run ended: {result.status}: {result.reason}")
     raise typer.Exit(EXIT_RUN_FAILED)

@@ -21,15 +21,13 @@ from typing import Any
 import numpy as np
 
 from heli_service.config import Config
-from heli_service.core.metrics import AXES, METRIC_NAMES, run_metrics
+from heli_service.core.metrics import AXES, METRIC_NAMES
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import PARTIAL_SUFFIX, RUNS_ROOT
 from heli_service.record.readback import RecordedRun, read_runs
 from heli_service.record.writer import (
     check_writable,
     close_stream,
-    event_text,
-    finite,
     open_stream,
     result_properties,
     run_properties,
@@ -38,11 +36,10 @@ from heli_service.record.writer import (
     send_rows,
     send_styles,
 )
-from heli_service.run.result import RunResult
+from heli_service.run.result import Event, RunResult, json_safe, metrics_of
 from heli_service.run.schema import COLUMN
 
 LABEL_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
-_FUNNEL_AXIS = re.compile(r"^\[funnel\] (pitch|yaw)\b")
 
 
 @dataclass
@@ -51,7 +48,7 @@ class RunView:
 
     label: str
     samples: np.ndarray  #: (n, WIDTH) rows, see :mod:`heli_service.run.schema`
-    events: list[tuple[float, int, str]]  #: (time [s], step, text)
+    events: list[Event]
     properties: dict[str, Any]  #: the ``heli`` recording properties
     result: dict[str, Any] = field(default_factory=dict)  #: the ``result`` properties
     metrics: dict[str, dict[str, float]] = field(default_factory=dict)
@@ -64,37 +61,13 @@ class RunView:
         return float(json.loads(self.properties["config_json"])["run"]["settle_s"])
 
 
-def funnel_counts(events: Sequence[tuple[float, int, str]]) -> tuple[int, int]:
-    """Funnel events per axis, counted from the event log."""
-    counts = [0, 0]
-    for _, _, text in events:
-        match = _FUNNEL_AXIS.match(text)
-        if match:
-            counts[AXES.index(match.group(1))] += 1
-    return counts[0], counts[1]
-
-
-def metrics_of(samples: np.ndarray, events, settle_s: float) -> dict[str, dict[str, float]]:
-    """The metrics of a sample table (same function as at the end of a live run)."""
-    return run_metrics(
-        samples[:, COLUMN["time_s"]],
-        samples[:, [COLUMN["e_pitch"], COLUMN["e_yaw"]]],
-        samples[:, [COLUMN["bound_pitch"], COLUMN["bound_yaw"]]],
-        samples[:, [COLUMN["v_p"], COLUMN["v_y"]]],
-        samples[:, [COLUMN["u_p"], COLUMN["u_y"]]],
-        funnel_counts(events),
-        settle_s,
-    )
-
-
 def from_result(result: RunResult, label: str | None = None) -> RunView:
     """A fresh run (its metrics are the loop's own)."""
 
-    events = [(ev.time_s, ev.step, event_text(ev.kind, ev.message)) for ev in result.events]
     return RunView(
         label or result.info.variant,
         result.samples,
-        events,
+        list(result.events),
         run_properties(result.info),
         result_properties(result),
         result.metrics,
@@ -184,8 +157,8 @@ def write_comparison(path: Path, runs: Sequence[RunView]) -> Path:
                 send_properties(rec, "result", run.result, root)
             send_styles(rec, root, run.label, index)
             send_rows(rec, run.samples, root)
-            for time_s, step, text in run.events:
-                send_event(rec, step, time_s, text, root)
+            for event in run.events:
+                send_event(rec, event, root)
     finally:
         close_stream(rec)
     partial.replace(path)
@@ -205,7 +178,7 @@ def metrics_document(runs: Sequence[RunView]) -> dict[str, Any]:
         }
         for run in runs[1:]
     }
-    return finite(
+    return json_safe(
         {
             "runs": {run.label: run.metrics for run in runs},
             "ratios_to": first.label,

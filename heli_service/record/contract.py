@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
+from heli_service.run.schema import EventKind
+
 APPLICATION_ID = "heli_2dof"
 
 
@@ -30,11 +32,11 @@ ENTITIES: Mapping[str, tuple[tuple[str, ...], tuple[str, ...], tuple[int, ...]]]
         ("θ̇", "φ̇"),
         (0x1F77B4FF, 0xD62728FF),
     ),  # extends the contract: the rates the controller saw
-    "control/v": (("v_p", "v_y"), ("v_p", "v_y"), (0x1F77B4FF, 0xD62728FF)),
-    "control/u": (("u_p", "u_y"), ("U_p", "U_y"), (0x1F77B4FF, 0xD62728FF)),
+    "control/v": (("v_pitch", "v_yaw"), ("v_p", "v_y"), (0x1F77B4FF, 0xD62728FF)),
+    "control/u": (("u_pitch", "u_yaw"), ("U_p", "U_y"), (0x1F77B4FF, 0xD62728FF)),
     "nn/weight_norm": (("weight_norm",), ("‖Ŵ‖_F",), (0x2CA02CFF,)),
-    "adaptive/xi_hat": (("xi_hat_p", "xi_hat_y"), ("Ξ̂_p", "Ξ̂_y"), (0x1F77B4FF, 0xD62728FF)),
-    "ppc/psi": (("psi_p", "psi_y"), ("Ψ_p", "Ψ_y"), (0x1F77B4FF, 0xD62728FF)),
+    "adaptive/xi_hat": (("xi_hat_pitch", "xi_hat_yaw"), ("Ξ̂_p", "Ξ̂_y"), (0x1F77B4FF, 0xD62728FF)),
+    "ppc/psi": (("psi_pitch", "psi_yaw"), ("Ψ_p", "Ψ_y"), (0x1F77B4FF, 0xD62728FF)),
     "timing": (
         ("period_s", "compute_s", "lateness_s"),
         ("period", "compute", "lateness"),
@@ -50,7 +52,13 @@ FUNNEL_ENTITIES = frozenset({"error/pitch", "error/yaw"})
 EVENTS_ENTITY = "events"
 
 
-EVENT_LEVELS = {"fault": "ERROR", "estop": "ERROR", "funnel": "WARN", "saturation": "DEBUG"}
+#: Log level of an event in the viewer (INFO for the kinds not named).
+EVENT_LEVELS: Mapping[EventKind, str] = {
+    EventKind.FAULT: "ERROR",
+    EventKind.ESTOP: "ERROR",
+    EventKind.FUNNEL: "WARN",
+    EventKind.SATURATION: "DEBUG",
+}
 
 
 def entity_path(root: str, name: str) -> str:

@@ -56,10 +56,10 @@ def write_figure(
             errors.append(e)
             ax_err.plot(t, e, style, color=color, lw=1.3, label=f"e_{sym} ({run.label})")
             ax_v.plot(
-                t, run.column(f"v_{short}"), style, color=color, lw=1.1, label=f"v ({run.label})"
+                t, run.column(f"v_{axis}"), style, color=color, lw=1.1, label=f"v ({run.label})"
             )
             ax_u.plot(
-                t, run.column(f"u_{short}"), style, color=color, lw=1.1, label=f"U(v) ({run.label})"
+                t, run.column(f"u_{axis}"), style, color=color, lw=1.1, label=f"U(v) ({run.label})"
             )
         reference = runs[0]
         t0 = reference.column("time_s")
@@ -94,7 +94,7 @@ def write_figure(
             inset.set_title(f"t ≥ {settle_s:g} s", fontsize=8)
             inset.tick_params(labelsize=7)
             inset.grid(True, alpha=0.3)
-        v_all = [run.column(f"v_{short}") for run in runs]
+        v_all = [run.column(f"v_{axis}") for run in runs]
         ax_v.set_ylim(*_limits(v_all, cap=200.0))
         ax_track.set_ylabel(f"(a) {axis} {sym} [rad]")
         ax_err.set_ylabel(f"(b) error e_{sym} [rad]")

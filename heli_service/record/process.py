@@ -15,6 +15,7 @@ import numpy as np
 
 from heli_service.errors import RecordingError
 from heli_service.record.writer import StreamWriter
+from heli_service.run.result import Event
 
 RECORDER_NICE = 10  #: niceness the recorder process adds to its own
 
@@ -121,7 +122,7 @@ def _serve_stdin(args: dict) -> int:
         if kind == b"R":
             writer.handle("rows", np.frombuffer(payload).reshape(-1, WIDTH))
         elif kind == b"E":
-            writer.handle("event", tuple(json.loads(payload)))
+            writer.handle("event", Event.from_json(json.loads(payload)))
         else:
             return 0 if writer.finish(json.loads(payload)) is None else 1
 

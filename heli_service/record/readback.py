@@ -23,7 +23,8 @@ from heli_service.record.contract import (
     RUNS_ROOT,
     property_name,
 )
-from heli_service.run.schema import COLUMN, WIDTH
+from heli_service.run.result import Event
+from heli_service.run.schema import COLUMN, WIDTH, EventKind
 
 SCALARS = "Scalars:scalars"
 
@@ -37,7 +38,7 @@ class RecordedRun:
     properties: dict[str, Any]  #: the ``heli`` recording properties (run id, variant, …)
     result: dict[str, Any]  #: the ``result`` properties (status, metrics, …); {} if cut short
     samples: np.ndarray  #: (n, WIDTH) in the order of ``signals.NAMES``
-    events: list[tuple[float, int, str]] = field(default_factory=list)  #: (time [s], step, text)
+    events: list[Event] = field(default_factory=list)
 
     @property
     def label(self) -> str:
@@ -117,7 +118,7 @@ def run_from_chunks(path: Path, chunks: list, prefix: str = "") -> RecordedRun:
     prop_heli = "/__properties/" + property_name(root.strip("/"), "heli")
     prop_result = "/__properties/" + property_name(root.strip("/"), "result")
     per_entity: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
-    events: list[tuple[float, int, str]] = []
+    events: list[Event] = []
     wanted = {f"{root}/{name}": name for name in ENTITIES}
     events_path = f"{root}/{EVENTS_ENTITY}"
     for chunk in chunks:
@@ -137,11 +138,8 @@ def run_from_chunks(path: Path, chunks: list, prefix: str = "") -> RecordedRun:
             per_entity.setdefault(wanted[entity], []).append((step, time_s, values))
         elif entity == events_path:
             batch = chunk.to_record_batch()
-            if "time" in batch.schema.names and "TextLog:text" in batch.schema.names:
-                times = batch.column("time").cast("int64").to_numpy() * 1e-9
-                steps = batch.column("step").to_pylist()
-                texts = [_first(t) for t in batch.column("TextLog:text").to_pylist()]
-                events.extend(zip(times.tolist(), steps, texts, strict=True))
+            if {"time", "kind", "TextLog:text"} <= set(batch.schema.names):
+                events.extend(_events(batch))
     if not props:
         raise RecordingError(
             f"{path} is not a heli run recording (no heli properties"
@@ -149,8 +147,24 @@ def run_from_chunks(path: Path, chunks: list, prefix: str = "") -> RecordedRun:
             + ")"
         )
     samples = _assemble(path, per_entity)
-    events.sort(key=lambda item: (item[1], item[0]))
+    events.sort(key=lambda event: (event.step, event.time_s))
     return RecordedRun(path, prefix, props, result, samples, events)
+
+
+def _events(batch) -> list[Event]:
+    """The events of one chunk of ``/events`` (text, kind and data as the writer logged them)."""
+    times = batch.column("time").cast("int64").to_numpy() * 1e-9
+    columns = (batch.column(name).to_pylist() for name in ("step", "kind", "TextLog:text", "data"))
+    return [
+        Event(
+            int(step),
+            float(time_s),
+            EventKind(_first(kind)),
+            _first(text),
+            json.loads(_first(data)),
+        )
+        for time_s, step, kind, text, data in zip(times.tolist(), *columns, strict=True)
+    ]
 
 
 def _assemble(path: Path, per_entity: dict) -> np.ndarray:

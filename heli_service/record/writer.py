@@ -13,7 +13,6 @@ closed whole: a file without the suffix is complete.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -34,6 +33,7 @@ from heli_service.record.contract import (
     entity_path,
     property_name,
 )
+from heli_service.run.result import Event, RunInfo, RunResult, json_safe
 from heli_service.run.schema import COLUMN
 
 if TYPE_CHECKING:  # the process module imports this one
@@ -112,21 +112,14 @@ def send_rows(rec: rr.RecordingStream, rows: np.ndarray, root: str = "") -> None
         )
 
 
-def event_text(kind: str, message: str) -> str:
-    """The line an event gets in ``/events``; ``[kind]`` first so readers can parse it back."""
-    return f"[{kind}] {message}"
-
-
-def send_event(
-    rec: rr.RecordingStream, step: int, time_s: float, text: str, root: str = ""
-) -> None:
-    """One line of the event log at the event's own time."""
-    kind = text[1 : text.index("]")] if text.startswith("[") and "]" in text else ""
-    rec.set_time("time", duration=time_s)
-    rec.set_time("step", sequence=step)
+def send_event(rec: rr.RecordingStream, event: Event, root: str = "") -> None:
+    """One line of the event log at the event's own time; kind and data ride along typed."""
+    rec.set_time("time", duration=event.time_s)
+    rec.set_time("step", sequence=event.step)
     rec.log(
         entity_path(root, EVENTS_ENTITY),
-        rr.TextLog(text, level=EVENT_LEVELS.get(kind, "INFO")),
+        rr.TextLog(event.message, level=EVENT_LEVELS.get(event.kind, "INFO")),
+        rr.AnyValues(kind=str(event.kind), data=json.dumps(json_safe(dict(event.data)))),
     )
 
 
@@ -135,29 +128,18 @@ def send_properties(rec: rr.RecordingStream, name: str, values: Mapping, root: s
     rec.send_property(property_name(root, name), rr.AnyValues(**dict(values)))
 
 
-def run_properties(run) -> dict:
+def run_properties(info: RunInfo) -> dict:
     """The ``heli`` properties of a run: identity, provenance and the full config."""
-    return {
-        "run_id": run.run_id,
-        "variant": run.variant,
-        "plant_kind": run.plant_kind,
-        "version": run.version,
-        "seed": run.config.run.seed,
-        "rate_hz": run.config.run.rate_hz,
-        "started_utc": run.started_utc.isoformat(),
-        "config_json": run.config.model_dump_json(),
-    }
+    return info.to_json()
 
 
-def result_properties(result) -> dict:
+def result_properties(result: RunResult) -> dict:
     """The ``result`` properties: how the run ended and its metrics."""
+    summary = result.summary()
     return {
-        "status": result.status,
+        **{key: summary[key] for key in ("status", "samples", "deadline_misses", "wall_s")},
         "reason": result.reason or "-",
-        "samples": len(result.samples),
-        "deadline_misses": result.deadline_misses,
-        "wall_s": result.wall_s,
-        "metrics_json": json.dumps(finite(result.metrics)),
+        "metrics_json": json.dumps(json_safe(result.metrics)),
     }
 
 
@@ -231,11 +213,10 @@ class Recorder:
             self._process.send(b"R", rows.tobytes())
 
     def on_event(self, event) -> None:
-        item = (event.step, event.time_s, event_text(event.kind, event.message))
         if self._writer is not None:
-            self._writer.handle("event", item)
+            self._writer.handle("event", event)
         elif self._process is not None:
-            self._process.send(b"E", json.dumps(item).encode())
+            self._process.send(b"E", json.dumps(json_safe(event.to_json())).encode())
 
     def close(self, result) -> None:
         """Store the outcome, close the file whole and rename it."""
@@ -280,7 +261,7 @@ class StreamWriter:
             if kind == "rows":
                 send_rows(rec, item)
             else:
-                send_event(rec, *item)
+                send_event(rec, item)
             if time.monotonic() - self._last_flush >= self.flush_interval_s:
                 rec.flush(timeout_sec=10.0)
                 self._last_flush = time.monotonic()
@@ -296,12 +277,3 @@ class StreamWriter:
         finally:
             close_stream(self.rec)
         return self.error
-
-
-def finite(value):
-    """JSON-safe copy: non-finite floats become None."""
-    if isinstance(value, dict):
-        return {k: finite(v) for k, v in value.items()}
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    return value

@@ -12,22 +12,22 @@ import math
 import sys
 import threading
 import time
-from collections.abc import Callable, Sequence
-from contextlib import ExitStack
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack, contextmanager
 from typing import Any, Protocol
 
 import numpy as np
 
 from drivers.base import Driver
 from heli_service.config import Config
-from heli_service.core.controller import AdaptiveController
-from heli_service.core.metrics import run_metrics
+from heli_service.core.controller import AdaptiveController, ControlOutput
+from heli_service.core.metrics import AXES
 from heli_service.errors import DriverError, SafetyTrip
 from heli_service.run.plant import open_plant
 from heli_service.run.realtime import Pacer, realtime_thread
-from heli_service.run.result import Event, RunInfo, RunResult, new_run_info
+from heli_service.run.result import Event, RunInfo, RunResult, metrics_of, new_run_info
 from heli_service.run.safety import Supervisor, check_start
-from heli_service.run.schema import COLUMN, WIDTH
+from heli_service.run.schema import COLUMN, WIDTH, EventKind, Status, sample_row
 
 REALTIME_SWITCH_INTERVAL_S = 100e-6
 
@@ -88,6 +88,267 @@ class RunControl:
         return reference
 
 
+class EventLog:
+    """The run's event log: each event is kept and handed to every tap as it happens."""
+
+    def __init__(self, taps: Sequence[Tap]) -> None:
+        self.events: list[Event] = []
+        self._taps = taps
+
+    def emit(self, step: int, time_s: float, kind: EventKind, message: str, **data: Any) -> None:
+        event = Event(step, time_s, kind, message, data)
+        self.events.append(event)
+        for tap in self._taps:
+            tap.on_event(event)
+
+
+class SaturationWatch:
+    """An event when U(v) departs from v on an axis: at most one per axis per ``quiet_s``."""
+
+    def __init__(self, events: EventLog, quiet_s: float = 1.0) -> None:
+        self._events = events
+        self._quiet_s = quiet_s
+        self._saturated = {axis: False for axis in AXES}
+        self._quiet_until = {axis: 0.0 for axis in AXES}
+
+    def check(self, step: int, time_s: float, axis: str, v: float, u: float) -> None:
+        """Take one axis's commanded ``v`` and applied ``u`` [V] of the sample at ``time_s``."""
+        saturated = v != u
+        if saturated and not self._saturated[axis] and time_s >= self._quiet_until[axis]:
+            self._events.emit(
+                step,
+                time_s,
+                EventKind.SATURATION,
+                f"{axis} saturated (v={v:+.1f} V, U={u:+.1f} V)",
+                axis=axis,
+                v=v,
+                u=u,
+            )
+            self._quiet_until[axis] = time_s + self._quiet_s
+        self._saturated[axis] = saturated
+
+
+class BlockFeeder:
+    """Hands finished rows to the taps in blocks, so that no tap works per sample.
+
+    In real time every ``block`` rows (live viewers); as fast as possible (``block`` 0) once
+    per ``every_s`` of wall time and at the end, because sending while the loop runs makes
+    the recorder's threads slow the loop down (measured: ~20 → ~40 µs per sample at times).
+    """
+
+    def __init__(self, taps: Sequence[Tap], rows: np.ndarray, block: int, every_s: float = 1.0):
+        self._taps = taps
+        self._rows = rows
+        self._block = block
+        self._every_s = every_s
+        self._next = time.perf_counter() + every_s
+        self.sent = 0
+
+    def after(self, done: int) -> None:
+        """Called after each sample with the number of rows done."""
+        if self._block:
+            if done - self.sent >= self._block:
+                self.flush(done)
+        elif done % 1000 == 0 and time.perf_counter() >= self._next:
+            self.flush(done)
+            self._next = time.perf_counter() + self._every_s
+
+    def flush(self, done: int) -> None:
+        """Hand every row not yet sent."""
+        if done > self.sent:
+            block = self._rows[self.sent : done]
+            for tap in self._taps:
+                tap.on_block(block)
+            self.sent = done
+
+
+def block_samples(cfg: Config) -> int:
+    """Rows per block for the taps: the config's, else 1/5 s in real time, else 0 (by time)."""
+    if cfg.recording.block_samples:
+        return cfg.recording.block_samples
+    return max(1, round(cfg.run.rate_hz / 5)) if cfg.realtime else 0
+
+
+@contextmanager
+def _paced(cfg: Config, events: EventLog, notice: Callable[[str], None] | None) -> Iterator[Pacer]:
+    """The loop's pacing: real-time thread settings for the run (restored after), and a Pacer."""
+    switch_interval = sys.getswitchinterval()
+    with ExitStack() as stack:
+        if cfg.realtime:
+            # A tap thread holding the GIL delays the loop by up to the switch interval (5 ms
+            # by default); 100 µs bounds that stall at a fraction of a period.
+            sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+            stack.callback(sys.setswitchinterval, switch_interval)
+            note = stack.enter_context(realtime_thread(cfg.run.realtime_priority))
+            if note:
+                events.emit(0, 0.0, EventKind.REALTIME, note)
+                if notice is not None:
+                    notice(note)
+        yield Pacer(1.0 / cfg.run.rate_hz, cfg.run.spin_s)
+
+
+class _Run:
+    """One run in progress: the parts each sample goes through, and how the run ended."""
+
+    def __init__(self, cfg: Config, driver: Driver, taps: Sequence[Tap], control: RunControl):
+        self.cfg = cfg
+        self.driver = driver
+        self.taps = taps
+        self.control = control
+        self.total = round(cfg.run.duration_s * cfg.run.rate_hz)
+        self.rows = np.empty((self.total, WIDTH))
+        self.log = EventLog(taps)
+        self.saturation = SaturationWatch(self.log)
+        self.feeder = BlockFeeder(taps, self.rows, block_samples(cfg))
+        self.supervisor = Supervisor(cfg)
+        self.status, self.reason = Status.COMPLETED, ""
+        self.done = 0
+        self.misses = 0
+        self.wall_start = time.perf_counter()
+
+    def last_time_s(self) -> float:
+        """The time of the last sample taken [s] (0 before the first)."""
+        return float(self.rows[self.done - 1, COLUMN["time_s"]]) if self.done else 0.0
+
+    def samples(self, pacer: Pacer, progress: Callable[[int, int], None] | None) -> None:
+        """Take every sample until the end, a stop or an e-stop (exceptions end it too)."""
+        cfg, driver, control, rows = self.cfg, self.driver, self.control, self.rows
+        controller = AdaptiveController(
+            cfg.controller.build(cfg.run.global_ppc, cfg.run.seed), pacer.period_s
+        )
+        reference = cfg.reference.build()
+        check_measurement = self.supervisor.check_measurement
+        saturation, feeder = self.saturation.check, self.feeder.after
+        sample_taps = [tap.on_sample for tap in self.taps if hasattr(tap, "on_sample")]
+        realtime, period, total = cfg.realtime, pacer.period_s, self.total
+        progress_every = max(1, min(500, total // 100 or 1))
+        perf = time.perf_counter
+        self.wall_start = prev_start = pacer.start
+        t0: float | None = None
+        for k in range(total):
+            lateness = pacer.wait(k) if realtime else 0.0
+            estop = False
+            if control.stopping:
+                estop = self._stop_requested()
+                if not estop:
+                    break
+            new_reference = control.take_reference()
+            if new_reference is not None:
+                reference = new_reference
+                self.log.emit(
+                    k, control.time_s, EventKind.REFERENCE, f"reference changed to {reference!r}"
+                )
+            start = perf()
+            m = driver.read()
+            if t0 is None:
+                t0 = m.time_s
+            t = m.time_s - t0
+            check_measurement(m.pitch, m.yaw, m.pitch_rate, m.yaw_rate)
+            ref = reference.at(t)
+            out = controller.step(t, m.pitch, m.yaw, m.pitch_rate, m.yaw_rate, ref)
+            if out.events:
+                self._funnel(k, out)
+            if not (math.isfinite(out.v_pitch) and math.isfinite(out.v_yaw)):
+                raise SafetyTrip("controller output is not finite (NaN or inf)")
+            u = driver.write(0.0, 0.0) if estop else driver.write(out.u_pitch, out.u_yaw)
+            end = perf()
+            row = sample_row(k, t, m, ref, out, u, start - prev_start, end - start, lateness)
+            rows[k] = row
+            for publish in sample_taps:
+                publish(row)
+            prev_start = start
+            self.done = done = k + 1
+            control.samples_done, control.time_s = done, t
+            if estop:
+                self._estopped(k, t)
+                break
+            if realtime and lateness + (end - start) > period:
+                self.misses += 1
+                self.supervisor.deadline_missed(t)
+            saturation(k, t, "pitch", out.v_pitch, u[0])
+            saturation(k, t, "yaw", out.v_yaw, u[1])
+            feeder(done)
+            if progress is not None and done % progress_every == 0:
+                progress(done, total)
+
+    def _stop_requested(self) -> bool:
+        """A stop was asked: True for an e-stop (this sample is still logged, at 0 V)."""
+        if self.control.estopped:
+            return True
+        self.status, self.reason = Status.STOPPED, self.control.reason
+        return False
+
+    def _estopped(self, step: int, time_s: float) -> None:
+        self.status, self.reason = Status.ESTOPPED, self.control.reason
+        self.log.emit(step, time_s, EventKind.ESTOP, f"e-stop: {self.control.reason}; 0 V applied")
+
+    def _funnel(self, step: int, out: ControlOutput) -> None:
+        """Log the sample's funnel events; SafetyTrip when the policy says abort."""
+        for ev in out.events:
+            self.log.emit(
+                step,
+                ev.time_s,
+                EventKind.FUNNEL,
+                f"{ev.axis} reached the funnel (Ψ={ev.psi:+.4f}, e={ev.error_rad:+.3f} rad): "
+                f"{ev.action}",
+                axis=ev.axis,
+                psi=ev.psi,
+                error_rad=ev.error_rad,
+                action=ev.action,
+            )
+        if out.abort:
+            raise SafetyTrip("funnel reached with funnel_policy = abort")
+
+    def ended(self, status: Status, reason: str, fault: str = "") -> None:
+        """The run ended by an exception: its status, and a fault event when there is one."""
+        self.status, self.reason = status, reason
+        if fault:
+            self.log.emit(self.done, self.last_time_s(), EventKind.FAULT, fault, cause=str(status))
+
+    def finish(self, info: RunInfo) -> RunResult:
+        """Hand the last rows, log the end, compute the metrics and close every tap."""
+        wall_s = time.perf_counter() - self.wall_start
+        self.feeder.flush(self.done)
+        samples = self.rows[: self.done]
+        end_t = self.last_time_s()
+        driver_stats = self.driver.stats() if hasattr(self.driver, "stats") else {}
+        if driver_stats:
+            summary = ", ".join(f"{k}={_short(v)}" for k, v in driver_stats.items())
+            self.log.emit(
+                self.done,
+                end_t,
+                EventKind.DRIVER,
+                f"{self.driver.kind} link: {summary}",
+                **driver_stats,
+            )
+        self.log.emit(
+            self.done,
+            end_t,
+            EventKind.RUN_STOPPED,
+            f"run {info.run_id} ended: {self.status}"
+            + (f" ({self.reason})" if self.reason else ""),
+            status=str(self.status),
+            reason=self.reason,
+            samples=self.done,
+            deadline_misses=self.misses,
+        )
+        events = self.log.events
+        result = RunResult(
+            info,
+            samples,
+            events,
+            self.status,
+            self.reason,
+            wall_s,
+            self.misses,
+            metrics_of(samples, events, self.cfg.run.settle_s),
+            driver_stats=driver_stats,
+        )
+        for tap in self.taps:
+            tap.close(result)
+        return result
+
+
 def _short(value: Any) -> str:
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
@@ -109,13 +370,15 @@ def run_experiment(
     cfg:
         The validated configuration.
     driver:
-        The plant; by default the one ``cfg.plant`` describes.
+        The plant; by default the one ``cfg.plant`` describes (opened and closed here).
     taps:
         Consumers of sample blocks and events (recording, telemetry).
     control:
-        Stop / e-stop requests from other threads (signals, service commands).
+        Stop / e-stop / reference requests from other threads (signals, service commands).
     progress:
         Called as ``progress(done, total)`` every few hundred samples.
+    info:
+        The run's identity, if the caller made it already (to name the recording).
     notice:
         Called with one line for what the user should know before the run goes on (a real-
         time priority that was refused); the line is also an event of the run.
@@ -125,34 +388,6 @@ def run_experiment(
     owns_driver = driver is None
     driver = driver or open_plant(cfg)
     info = info or new_run_info(cfg, driver.kind)
-    period = 1.0 / cfg.run.rate_hz
-    total = round(cfg.run.duration_s * cfg.run.rate_hz)
-    realtime = cfg.realtime
-    # Taps get blocks of rows: in real time every 1/5 s (live viewers); as fast as possible
-    # once per second of wall time (or at the end), because sending while the loop runs makes
-    # the recorder's threads slow the loop down (measured: ~20 → ~40 µs per sample at times).
-    block = cfg.recording.block_samples or (max(1, round(cfg.run.rate_hz / 5)) if realtime else 0)
-    hand_every_s = 1.0
-    next_hand = time.perf_counter() + hand_every_s
-    controller = AdaptiveController(cfg.controller.build(cfg.run.global_ppc, cfg.run.seed), period)
-    reference = cfg.reference.build()
-    supervisor = Supervisor(cfg)
-    rows = np.empty((total, WIDTH))
-    events: list[Event] = []
-    funnel_counts = [0, 0]
-    sat_state = [False, False]
-    sat_quiet_until = [0.0, 0.0]
-    status, reason = "completed", ""
-    misses = 0
-    done = 0
-    sent = 0
-
-    def emit(step: int, t: float, kind: str, message: str, **data: Any) -> None:
-        event = Event(step, t, kind, message, data)
-        events.append(event)
-        for tap in taps:
-            tap.on_event(event)
-
     try:
         for tap in taps:
             tap.on_start(info)
@@ -160,202 +395,33 @@ def run_experiment(
         if owns_driver:
             driver.close()
         raise
-    sample_taps = [tap.on_sample for tap in taps if hasattr(tap, "on_sample")]
-    emit(
+    run = _Run(cfg, driver, taps, control)
+    run.log.emit(
         0,
         0.0,
-        "run_started",
+        EventKind.RUN_STARTED,
         f"run {info.run_id} started ({info.variant}, {info.plant_kind})",
-        variant=info.variant,
-        plant=info.plant_kind,
+        variant=str(info.variant),
+        plant=str(info.plant_kind),
         duration_s=cfg.run.duration_s,
         rate_hz=cfg.run.rate_hz,
     )
-
-    perf = time.perf_counter
-    switch_interval = sys.getswitchinterval()
-    priority = ExitStack()
-    if realtime:
-        # A tap thread holding the GIL delays the loop by up to the switch interval (5 ms by
-        # default); 100 µs bounds that stall at a fraction of a period.
-        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
-        note = priority.enter_context(realtime_thread(cfg.run.realtime_priority))
-        if note:
-            emit(0, 0.0, "realtime", note)
-            if notice is not None:
-                notice(note)
-    pacer = Pacer(period, cfg.run.spin_s)
-    wall_start = pacer.start
-    prev_start = wall_start
-    t0: float | None = None
-    progress_every = max(1, min(500, total // 100 or 1))
     try:
-        for k in range(total):
-            lateness = pacer.wait(k) if realtime else 0.0
-            estop = False
-            if control.stopping:
-                if not control.estopped:
-                    status, reason = "stopped", control.reason
-                    break
-                estop = True  # this sample is still measured and logged, with 0 V applied
-            new_reference = control.take_reference()
-            if new_reference is not None:
-                reference = new_reference
-                emit(k, control.time_s, "reference", f"reference changed to {new_reference!r}")
-            start = perf()
-            m = driver.read()
-            if t0 is None:
-                t0 = m.time_s
-            t = m.time_s - t0
-            supervisor.check_measurement(m.pitch, m.yaw, m.pitch_rate, m.yaw_rate)
-            ref = reference.at(t)
-            out = controller.step(t, m.pitch, m.yaw, m.pitch_rate, m.yaw_rate, ref)
-            if out.events:
-                for ev in out.events:
-                    funnel_counts[0 if ev.axis == "pitch" else 1] += 1
-                    emit(
-                        k,
-                        t,
-                        "funnel",
-                        f"{ev.axis} reached the funnel (Ψ={ev.psi:+.4f}, e={ev.error_rad:+.3f} rad): "
-                        f"{ev.action}",
-                        axis=ev.axis,
-                        psi=ev.psi,
-                        error_rad=ev.error_rad,
-                        action=ev.action,
-                    )
-                if out.abort:
-                    raise SafetyTrip("funnel reached with funnel_policy = abort")
-            if not (math.isfinite(out.v_pitch) and math.isfinite(out.v_yaw)):
-                raise SafetyTrip("controller output is not finite (NaN or inf)")
-            if estop:
-                u_p, u_y = driver.write(0.0, 0.0)
-            else:
-                u_p, u_y = driver.write(out.u_pitch, out.u_yaw)
-            end = perf()
-            row = (
-                k,
-                t,
-                m.pitch,
-                m.yaw,
-                m.pitch_rate,
-                m.yaw_rate,
-                ref.pitch,
-                ref.yaw,
-                out.e_pitch,
-                out.e_yaw,
-                out.bound_pitch,
-                out.bound_yaw,
-                out.v_pitch,
-                out.v_yaw,
-                u_p,
-                u_y,
-                out.weight_norm,
-                out.xi_hat_pitch,
-                out.xi_hat_yaw,
-                out.psi_pitch,
-                out.psi_yaw,
-                start - prev_start,
-                end - start,
-                lateness,
-            )
-            rows[k] = row
-            for publish in sample_taps:
-                publish(row)
-            prev_start = start
-            done = k + 1
-            control.samples_done = done
-            control.time_s = t
-            if estop:
-                status, reason = "estopped", control.reason
-                emit(k, t, "estop", f"e-stop: {control.reason}; 0 V applied")
-                break
-            if realtime and lateness + (end - start) > period:
-                misses += 1
-                supervisor.deadline_missed(t)
-            for axis, (v, u) in enumerate(((out.v_pitch, u_p), (out.v_yaw, u_y))):
-                saturated = v != u
-                if saturated and not sat_state[axis] and t >= sat_quiet_until[axis]:
-                    name = "pitch" if axis == 0 else "yaw"
-                    emit(
-                        k,
-                        t,
-                        "saturation",
-                        f"{name} saturated (v={v:+.1f} V, U={u:+.1f} V)",
-                        axis=name,
-                    )
-                    sat_quiet_until[axis] = t + 1.0  # at most one saturation event per axis per s
-                sat_state[axis] = saturated
-            if block:
-                if done - sent >= block:
-                    for tap in taps:
-                        tap.on_block(rows[sent:done])
-                    sent = done
-            elif done % 1000 == 0 and perf() >= next_hand:
-                for tap in taps:
-                    tap.on_block(rows[sent:done])
-                sent = done
-                next_hand = perf() + hand_every_s
-            if progress is not None and done % progress_every == 0:
-                progress(done, total)
+        with _paced(cfg, run.log, notice) as pacer:
+            run.samples(pacer, progress)
     except SafetyTrip as trip:
-        status, reason = "tripped", str(trip)
-        emit(done, rows[done - 1, 1] if done else 0.0, "fault", f"safety stop: {trip}")
+        run.ended(Status.TRIPPED, str(trip), f"safety stop: {trip}")
     except DriverError as exc:
-        status, reason = "fault", str(exc)
-        emit(done, rows[done - 1, 1] if done else 0.0, "fault", f"driver fault: {exc}")
+        run.ended(Status.FAULT, str(exc), f"driver fault: {exc}")
     except KeyboardInterrupt:
-        status, reason = "interrupted", "interrupted (Ctrl-C)"
+        run.ended(Status.INTERRUPTED, "interrupted (Ctrl-C)")
     finally:
-        sys.setswitchinterval(switch_interval)
-        priority.close()
         try:
             driver.safe()
             if owns_driver:
                 driver.close()
         finally:
-            wall_s = perf() - wall_start
-            samples = rows[:done]
-            if done > sent:
-                for tap in taps:
-                    tap.on_block(rows[sent:done])
-            end_t = float(samples[-1, 1]) if done else 0.0
-            driver_stats = driver.stats() if hasattr(driver, "stats") else {}
-            if driver_stats:
-                summary = ", ".join(f"{k}={_short(v)}" for k, v in driver_stats.items())
-                emit(done, end_t, "driver", f"{driver.kind} link: {summary}", **driver_stats)
-            emit(
-                done,
-                end_t,
-                "run_stopped",
-                f"run {info.run_id} ended: {status}" + (f" ({reason})" if reason else ""),
-                status=status,
-                reason=reason,
-                samples=done,
-                deadline_misses=misses,
-            )
-            metrics = run_metrics(
-                samples[:, COLUMN["time_s"]],
-                samples[:, [COLUMN["e_pitch"], COLUMN["e_yaw"]]],
-                samples[:, [COLUMN["bound_pitch"], COLUMN["bound_yaw"]]],
-                samples[:, [COLUMN["v_p"], COLUMN["v_y"]]],
-                samples[:, [COLUMN["u_p"], COLUMN["u_y"]]],
-                (funnel_counts[0], funnel_counts[1]),
-                cfg.run.settle_s,
-            )
-            result = RunResult(
-                info,
-                samples,
-                events,
-                status,
-                reason,
-                wall_s,
-                misses,
-                metrics,
-                driver_stats=driver_stats,
-            )
-            for tap in taps:
-                tap.close(result)
+            result = run.finish(info)
     if progress is not None:
-        progress(done, total)
+        progress(run.done, run.total)
     return result

@@ -1,8 +1,14 @@
-"""What a run is: its identity, its events and its result (samples, status, metrics)."""
+"""What a run is: its identity, its events and its result (samples, status, metrics).
+
+One result type per run: it knows its signals (:mod:`heli_service.run.schema`), config,
+events and metrics; the CLI, the recording and the service convert it, they do not restate it.
+"""
 
 from __future__ import annotations
 
+import math
 import uuid
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
@@ -11,18 +17,42 @@ import numpy as np
 
 from heli_service import __version__
 from heli_service.config import Config
-from heli_service.run.schema import COLUMN
+from heli_service.core.metrics import AXES, run_metrics
+from heli_service.run.schema import COLUMN, EventKind, Status, Variant
+
+Scalar = str | int | float | bool
 
 
 @dataclass(frozen=True, slots=True)
 class Event:
-    """Something worth a line in the log: run start/end, funnel, saturation, fault, e-stop."""
+    """Something worth a line in the log; ``data`` holds its fields (see :class:`EventKind`)."""
 
     step: int
-    time_s: float
-    kind: str
-    message: str
-    data: dict[str, Any] = field(default_factory=dict)
+    time_s: float  #: the run's clock [s]
+    kind: EventKind
+    message: str  #: for people; programs read ``kind`` and ``data``
+    data: Mapping[str, Scalar] = field(default_factory=dict)
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain data: ``{step, time_s, kind, message, data}``."""
+        return {
+            "step": self.step,
+            "time_s": self.time_s,
+            "kind": str(self.kind),
+            "message": self.message,
+            "data": dict(self.data),
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Event:
+        """The inverse of :meth:`to_json` (ValueError for an unknown kind)."""
+        return cls(
+            int(data["step"]),
+            float(data["time_s"]),
+            EventKind(data["kind"]),
+            str(data["message"]),
+            dict(data.get("data") or {}),
+        )
 
 
 @dataclass(frozen=True, slots=True)
@@ -31,14 +61,28 @@ class RunInfo:
 
     run_id: str
     started_utc: datetime
-    variant: str  #: "ppc" or "no_ppc"
-    plant_kind: str
+    variant: Variant
+    plant_kind: str  #: a :class:`~heli_service.run.schema.PlantKind` value
     config: Config
     version: str = __version__
 
     @property
     def period_s(self) -> float:
+        """The sample period [s]."""
         return 1.0 / self.config.run.rate_hz
+
+    def to_json(self) -> dict[str, Any]:
+        """Identity and provenance as plain data (the full config as its JSON text)."""
+        return {
+            "run_id": self.run_id,
+            "variant": str(self.variant),
+            "plant_kind": self.plant_kind,
+            "version": self.version,
+            "seed": self.config.run.seed,
+            "rate_hz": self.config.run.rate_hz,
+            "started_utc": self.started_utc.isoformat(),
+            "config_json": self.config.model_dump_json(),
+        }
 
 
 @dataclass(slots=True)
@@ -46,9 +90,9 @@ class RunResult:
     """A finished run: the samples it took, its events, how it ended and its metrics."""
 
     info: RunInfo
-    samples: np.ndarray  #: (n, WIDTH) rows in the order of ``signals.NAMES``
+    samples: np.ndarray  #: (n, WIDTH) rows in the order of ``schema.NAMES``
     events: list[Event]
-    status: str  #: "completed", "stopped", "estopped", "tripped", "fault", "interrupted"
+    status: Status
     reason: str
     wall_s: float
     deadline_misses: int
@@ -73,15 +117,74 @@ class RunResult:
         p50, p99 = np.percentile(late, [50, 99])
         return {"p50_s": float(p50), "p99_s": float(p99), "max_s": float(late.max())}
 
+    def summary(self) -> dict[str, Any]:
+        """How the run ended, as plain data: the one shape the CLI, recording and service use."""
+        return {
+            "run_id": self.info.run_id,
+            "status": str(self.status),
+            "reason": self.reason,
+            "samples": len(self.samples),
+            "deadline_misses": self.deadline_misses,
+            "wall_s": self.wall_s,
+            "recording": self.recording_path,
+        }
 
-def variant_label(global_ppc: bool) -> str:
-    """``ppc`` with global prescribed performance, ``no_ppc`` for the ablation."""
-    return "ppc" if global_ppc else "no_ppc"
+    def to_json(self) -> dict[str, Any]:
+        """Everything but the samples and events, JSON-safe (∞ and NaN become null)."""
+        return json_safe(
+            {
+                **self.summary(),
+                "variant": str(self.info.variant),
+                "plant": self.info.plant_kind,
+                "lateness": self.lateness(),
+                "driver": self.driver_stats,
+                "metrics": self.metrics,
+            }
+        )
 
 
 def new_run_info(cfg: Config, plant_kind: str) -> RunInfo:
     """A readable, unique, time-sortable run id: ``20261213T080102Z-ppc-3fa2c1``."""
     now = datetime.now(UTC)
-    variant = variant_label(cfg.run.global_ppc)
+    variant = Variant.of(cfg.run.global_ppc)
     run_id = f"{now:%Y%m%dT%H%M%SZ}-{variant}-{uuid.uuid4().hex[:6]}"
     return RunInfo(run_id, now, variant, plant_kind, cfg)
+
+
+def funnel_counts(events: Iterable[Event]) -> tuple[int, int]:
+    """Funnel events per axis (pitch, yaw)."""
+    counts = [0, 0]
+    for event in events:
+        if event.kind is EventKind.FUNNEL:
+            counts[AXES.index(str(event.data["axis"]))] += 1
+    return counts[0], counts[1]
+
+
+def metrics_of(
+    samples: np.ndarray, events: Iterable[Event], settle_s: float
+) -> dict[str, dict[str, float]]:
+    """The metrics of a sample table and its events (live runs and read-back runs alike)."""
+
+    def pair(name: str) -> np.ndarray:
+        return samples[:, [COLUMN[f"{name}_pitch"], COLUMN[f"{name}_yaw"]]]
+
+    return run_metrics(
+        samples[:, COLUMN["time_s"]],
+        pair("e"),
+        pair("bound"),
+        pair("v"),
+        pair("u"),
+        funnel_counts(events),
+        settle_s,
+    )
+
+
+def json_safe(value: Any) -> Any:
+    """A copy that JSON can carry: non-finite floats become None (in dicts and lists)."""
+    if isinstance(value, Mapping):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_safe(v) for v in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value

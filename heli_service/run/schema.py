@@ -1,9 +1,14 @@
-"""The per-sample signal table: one fact, used by the loop, the recording and the readers.
+"""The vocabulary of a run, each word defined once: its signal table, the plants it can run
+on, the variants, the kinds of event and how a run can end.
 
-Each control sample is one row of floats in this column order. Units: s, rad, rad/s, V.
+Each control sample is one row of floats in the column order of :data:`SIGNALS`; the loop,
+the telemetry layout, the recording contract and the readers all derive from it. Units: s,
+rad, rad/s, V. Axis names are suffixes: ``_pitch`` (θ) and ``_yaw`` (φ).
 """
 
 from __future__ import annotations
+
+from enum import StrEnum
 
 SIGNALS: tuple[tuple[str, str], ...] = (
     ("step", "sample index"),
@@ -18,15 +23,15 @@ SIGNALS: tuple[tuple[str, str], ...] = (
     ("e_yaw", "rad"),
     ("bound_pitch", "rad, funnel half-width I(ω); inf at a funnel start"),
     ("bound_yaw", "rad"),
-    ("v_p", "V, before saturation"),
-    ("v_y", "V"),
-    ("u_p", "V, applied"),
-    ("u_y", "V"),
+    ("v_pitch", "V, before saturation"),
+    ("v_yaw", "V"),
+    ("u_pitch", "V, applied"),
+    ("u_yaw", "V"),
     ("weight_norm", "Frobenius norm of the NN weights"),
-    ("xi_hat_p", "adaptive bound estimate"),
-    ("xi_hat_y", ""),
-    ("psi_p", "Ψ, |Ψ| < 1 inside the funnel"),
-    ("psi_y", ""),
+    ("xi_hat_pitch", "adaptive bound estimate"),
+    ("xi_hat_yaw", ""),
+    ("psi_pitch", "Ψ, |Ψ| < 1 inside the funnel"),
+    ("psi_yaw", ""),
     ("period_s", "s, wall time since the previous sample"),
     ("compute_s", "s, read to write"),
     ("lateness_s", "s, start of the sample after its deadline (real time only)"),
@@ -35,3 +40,109 @@ SIGNALS: tuple[tuple[str, str], ...] = (
 NAMES: tuple[str, ...] = tuple(name for name, _ in SIGNALS)
 COLUMN: dict[str, int] = {name: i for i, name in enumerate(NAMES)}
 WIDTH = len(NAMES)
+
+
+def sample_row(
+    step: int,
+    time_s: float,
+    measurement,
+    reference,
+    control,
+    applied: tuple[float, float],
+    period_s: float,
+    compute_s: float,
+    lateness_s: float,
+) -> tuple:
+    """One row in the order of :data:`SIGNALS` (positional: this runs every sample).
+
+    ``measurement`` is a driver's Measurement, ``reference`` a RefSample, ``control`` the
+    controller's ControlOutput, ``applied`` the voltages the driver wrote [V].
+    """
+    m, out = measurement, control
+    return (
+        step,
+        time_s,
+        m.pitch,
+        m.yaw,
+        m.pitch_rate,
+        m.yaw_rate,
+        reference.pitch,
+        reference.yaw,
+        out.e_pitch,
+        out.e_yaw,
+        out.bound_pitch,
+        out.bound_yaw,
+        out.v_pitch,
+        out.v_yaw,
+        applied[0],
+        applied[1],
+        out.weight_norm,
+        out.xi_hat_pitch,
+        out.xi_hat_yaw,
+        out.psi_pitch,
+        out.psi_yaw,
+        period_s,
+        compute_s,
+        lateness_s,
+    )
+
+
+class PlantKind(StrEnum):
+    """What a run drives: the simulator, the serial DAQ bridge, or a Quanser HIL card."""
+
+    SIM = "sim"
+    SERIAL = "serial"
+    QUANSER = "quanser"
+
+    @property
+    def hardware(self) -> bool:
+        """A real rig: energised only when confirmed, always paced to the wall clock."""
+        return self is not PlantKind.SIM
+
+
+def is_realtime(realtime: bool, plant: str) -> bool:
+    """Paced to the wall clock: asked for (``run.realtime``), and always on hardware."""
+    return realtime or PlantKind(plant).hardware
+
+
+class Variant(StrEnum):
+    """The controller variant: with global prescribed performance, or the ablation."""
+
+    PPC = "ppc"
+    NO_PPC = "no_ppc"
+
+    @classmethod
+    def of(cls, global_ppc: bool) -> Variant:
+        """The variant of ``run.global_ppc``."""
+        return cls.PPC if global_ppc else cls.NO_PPC
+
+
+class EventKind(StrEnum):
+    """What an event of a run is about; its fields are in the event's ``data``."""
+
+    RUN_STARTED = "run_started"  #: variant, plant, duration_s, rate_hz
+    RUN_STOPPED = "run_stopped"  #: status, reason, samples, deadline_misses
+    FUNNEL = "funnel"  #: axis, psi, error_rad, action
+    SATURATION = "saturation"  #: axis, v, u
+    FAULT = "fault"  #: cause ("safety" or "driver")
+    ESTOP = "estop"
+    REFERENCE = "reference"  #: the new reference (as its config)
+    REALTIME = "realtime"  #: a real-time priority that was refused
+    DRIVER = "driver"  #: the link's counters
+
+
+class Status(StrEnum):
+    """How a run ended (``FAILED``: the loop raised; the service reports it)."""
+
+    COMPLETED = "completed"
+    STOPPED = "stopped"
+    ESTOPPED = "estopped"
+    TRIPPED = "tripped"
+    FAULT = "fault"
+    INTERRUPTED = "interrupted"
+    FAILED = "failed"
+
+    @property
+    def ok(self) -> bool:
+        """Ran to its end, or was stopped as asked: nothing went wrong."""
+        return self in (Status.COMPLETED, Status.STOPPED)

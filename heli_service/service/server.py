@@ -14,7 +14,7 @@ import json
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, Literal, TypeVar
+from typing import Annotated, Any, TypeVar
 
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -22,11 +22,11 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from heli_service import config as config_mod
 from heli_service.config import Config, ReferenceConfig
 from heli_service.errors import HeliError
-from heli_service.record.writer import finite
 from heli_service.run.loop import RunControl, run_experiment
 from heli_service.run.plant import open_plant
-from heli_service.run.result import RunResult, new_run_info
+from heli_service.run.result import Event, RunResult, json_safe, new_run_info
 from heli_service.run.safety import check_start
+from heli_service.run.schema import EventKind, PlantKind, Status, Variant
 from heli_service.service.telemetry import (
     Telemetry,
     alive_key,
@@ -58,8 +58,8 @@ class _Request(BaseModel):
 class StartRequest(_Request):
     """Body of ``cmd/start``; everything optional but checked."""
 
-    plant: Literal["sim", "serial", "quanser"] = "sim"  #: hardware as configured for the rig
-    variant: Literal["ppc", "no_ppc"] = "ppc"
+    plant: PlantKind = PlantKind.SIM  #: hardware as configured for the rig
+    variant: Variant = Variant.PPC
     duration_s: Annotated[float, Field(gt=0, le=MAX_DURATION_S, allow_inf_nan=False)] = 20.0
     reference: ReferenceConfig | None = None
     x0: tuple[float, float, float, float] | None = None
@@ -351,7 +351,7 @@ class Service:
         stats = self._loop_stats()
         last = {
             "run_id": info.run_id,
-            "status": result.status if result else "failed",
+            "status": str(result.status) if result else str(Status.FAILED),
             "reason": (result.reason if result else error) or "",
             "samples": len(result.samples) if result else 0,
             "deadline_misses": result.deadline_misses if result else 0,
@@ -361,11 +361,13 @@ class Service:
         if result is None:  # the loop could not say so itself: monitors hear it from here
             self.telemetry.publish_event(
                 info.run_id,
-                "run_stopped",
-                0,
-                0.0,
-                f"run {info.run_id} ended: failed ({error})",
-                {k: last[k] for k in ("status", "reason", "samples", "deadline_misses")},
+                Event(
+                    0,
+                    0.0,
+                    EventKind.RUN_STOPPED,
+                    f"run {info.run_id} ended: failed ({error})",
+                    {k: last[k] for k in ("status", "reason", "samples", "deadline_misses")},
+                ),
             )
         with self._lock:
             self._last = last
@@ -436,4 +438,4 @@ class Service:
                 operator=current["operator"],
                 loop=self._loop_stats(),
             )
-        return finite(status)
+        return json_safe(status)

@@ -9,10 +9,10 @@ Keys, for a rig id ``<rig>``::
     heli/<rig>/alive/service    liveliness token of the service
     heli/<rig>/alive/operator/<id>  liveliness token of an attached operator (``cmd start --attach``)
 
-State layout ``heli.state.v1``: one little-endian C struct per sample, ``struct`` format
+State layout ``heli.state.v2``: one little-endian C struct per sample, ``struct`` format
 :data:`STATE_STRUCT` (an unsigned 64-bit ``step`` then float64s), fields in the order of
 :data:`STATE_FIELDS`, units as in :mod:`heli_service.run.schema`. The encoding of every sample
-is ``application/octet-stream;heli.state.v1`` and its attachment is the run id (UTF-8), so a
+is ``application/octet-stream;heli.state.v2`` and its attachment is the run id (UTF-8), so a
 subscriber in any language can decode it: 8 + 8·(n−1) bytes, no padding.
 
 Samples are put with congestion control DROP: a slow subscriber loses samples, the control
@@ -34,34 +34,12 @@ import numpy as np
 import zenoh
 
 from heli_service.errors import ConfigError, EndpointUnreachable
-from heli_service.run.schema import COLUMN
+from heli_service.run.result import Event, json_safe
+from heli_service.run.schema import COLUMN, NAMES
 
-SCHEMA_NAME = "heli.state.v1"
-STATE_FIELDS: tuple[str, ...] = (
-    "step",
-    "time_s",
-    "pitch",
-    "yaw",
-    "pitch_rate",
-    "yaw_rate",
-    "pitch_ref",
-    "yaw_ref",
-    "e_pitch",
-    "e_yaw",
-    "bound_pitch",
-    "bound_yaw",
-    "v_p",
-    "v_y",
-    "u_p",
-    "u_y",
-    "weight_norm",
-    "xi_hat_p",
-    "xi_hat_y",
-    "psi_p",
-    "psi_y",
-    "compute_s",
-    "lateness_s",
-)
+SCHEMA_NAME = "heli.state.v2"  #: v2: axis suffixes _pitch / _yaw throughout (v_p → v_pitch)
+#: Every signal but ``period_s`` (a subscriber measures its own arrival times).
+STATE_FIELDS: tuple[str, ...] = tuple(name for name in NAMES if name != "period_s")
 STATE_STRUCT = "<Q" + "d" * (len(STATE_FIELDS) - 1)
 STATE_SIZE = struct.calcsize(STATE_STRUCT)
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -250,35 +228,18 @@ class Telemetry:
     def on_block(self, rows: np.ndarray) -> None:
         pass
 
-    def on_event(self, event) -> None:
-        self.publish_event(
-            self.run_id, event.kind, event.step, event.time_s, event.message, event.data
-        )
+    def on_event(self, event: Event) -> None:
+        self.publish_event(self.run_id, event)
 
-    def publish_event(
-        self,
-        run_id: str,
-        kind: str,
-        step: int,
-        time_s: float,
-        message: str,
-        data: Mapping[str, Any] | None = None,
-    ) -> None:
-        """One event as JSON on ``heli/<rig>/event/<kind>`` (scalar ``data`` fields inline)."""
-        body = {
-            "run_id": run_id,
-            "kind": kind,
-            "step": step,
-            "time_s": time_s,
-            "message": message,
-            **{
-                k: v
-                for k, v in (data or {}).items()
-                if isinstance(v, str | int | float | bool) and k not in ("run_id", "kind")
-            },
-        }
+    def publish_event(self, run_id: str, event: Event) -> None:
+        """One event as JSON on ``heli/<rig>/event/<kind>``: its fields, and its data inline."""
+        body = {"run_id": run_id, **event.to_json()}
+        data = body.pop("data")
+        body.update({k: v for k, v in data.items() if k not in body})
         self.session.put(
-            event_key(self.rig, kind), json.dumps(body), encoding=zenoh.Encoding.APPLICATION_JSON
+            event_key(self.rig, event.kind),
+            json.dumps(json_safe(body)),
+            encoding=zenoh.Encoding.APPLICATION_JSON,
         )
 
     def close(self, result) -> None:

@@ -1,0 +1,213 @@
+"""The sample loop's parts and its exits: rows by name, blocks to taps, saturation events,
+stop / e-stop / reference requests and driver faults, all as typed events."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+
+from drivers.base import Measurement
+from drivers.sim import SimPlant
+from heli_service import config
+from heli_service.core.controller import ControlOutput
+from heli_service.core.reference import Hold, RefSample
+from heli_service.errors import DriverError
+from heli_service.run.loop import BlockFeeder, EventLog, RunControl, SaturationWatch, run_experiment
+from heli_service.run.plant import open_plant
+from heli_service.run.result import Event, funnel_counts
+from heli_service.run.schema import COLUMN, NAMES, EventKind, Status, sample_row
+
+
+class RecordingTap:
+    """Keeps everything the loop hands over, and can act on a chosen sample."""
+
+    def __init__(self, at_sample=None) -> None:
+        self.blocks: list[np.ndarray] = []
+        self.events: list[Event] = []
+        self.rows = 0
+        self.closed = None
+        self.at_sample = at_sample
+
+    def on_start(self, run) -> None:
+        self.info = run
+
+    def on_sample(self, row) -> None:
+        self.rows += 1
+        if self.at_sample is not None:
+            self.at_sample(self.rows, row)
+
+    def on_block(self, rows) -> None:
+        self.blocks.append(rows.copy())
+
+    def on_event(self, event) -> None:
+        self.events.append(event)
+
+    def close(self, result) -> None:
+        self.closed = result
+
+
+def test_sample_row_puts_every_signal_in_its_named_column():
+    counter = itertools.count(1.0)
+    m = Measurement(*(next(counter) for _ in Measurement._fields))
+    ref = RefSample(*(next(counter) for _ in RefSample._fields))
+    out = ControlOutput(*(next(counter) for _ in ControlOutput._fields[:-2]), (), False)
+    applied = (next(counter), next(counter))
+    step, time_s, period, compute, late = (next(counter) for _ in range(5))
+    row = sample_row(int(step), time_s, m, ref, out, applied, period, compute, late)
+
+    expected = {
+        "step": step,
+        "time_s": time_s,
+        "u_pitch": applied[0],  # what the driver applied, not the controller's sat(v)
+        "u_yaw": applied[1],
+        "period_s": period,
+        "compute_s": compute,
+        "lateness_s": late,
+    }
+    for name in NAMES:
+        if name in expected:
+            continue
+        if name.endswith("_ref"):
+            expected[name] = getattr(ref, name.removesuffix("_ref"))
+        elif name in Measurement._fields:
+            expected[name] = getattr(m, name)
+        else:
+            expected[name] = getattr(out, name)
+    assert len(row) == len(NAMES)
+    assert {name: row[COLUMN[name]] for name in NAMES} == expected
+
+
+@pytest.mark.parametrize("block", [0, 3, 7])
+def test_block_feeder_hands_every_row_once_in_order(block):
+    rows = np.arange(50.0 * 2).reshape(50, 2)
+    tap = RecordingTap()
+    feeder = BlockFeeder([tap], rows, block, every_s=0.0)
+    for done in range(1, 51):
+        feeder.after(done)
+        if block:
+            assert done - feeder.sent < block
+    feeder.flush(50)
+    assert np.array_equal(np.concatenate(tap.blocks), rows)
+    if block:
+        assert all(len(b) == block for b in tap.blocks[:-1])
+    else:  # by time: only at whole thousands of rows, so here once, at the end
+        assert len(tap.blocks) == 1
+
+
+def test_saturation_watch_logs_onsets_at_most_once_per_quiet_time():
+    log = EventLog([])
+    watch = SaturationWatch(log, quiet_s=1.0)
+    # (time [s], v, u): saturated at 0.1, leaves, again at 0.5 (quiet), again at 1.2 (logged)
+    for step, (t, v, u) in enumerate(
+        [
+            (0.0, 1, 1),
+            (0.1, 30, 24),
+            (0.2, 30, 24),
+            (0.3, 1, 1),
+            (0.5, 30, 24),
+            (0.6, 1, 1),
+            (1.2, -30, -24),
+        ]
+    ):
+        watch.check(step, t, "yaw", v, u)
+    assert [(e.time_s, e.kind, e.data["axis"], e.data["u"]) for e in log.events] == [
+        (0.1, EventKind.SATURATION, "yaw", 24),
+        (1.2, EventKind.SATURATION, "yaw", -24),
+    ]
+
+
+def sim_config(**overrides):
+    return config.load(overrides={"run.duration_s": 0.5, "recording.enabled": False, **overrides})
+
+
+def test_events_are_typed_from_start_to_stop():
+    tap = RecordingTap()
+    result = run_experiment(sim_config(**{"controller.funnel_policy": "clamp"}), taps=[tap])
+    assert tap.events == result.events
+    assert all(isinstance(e.kind, EventKind) for e in result.events)
+    first, last = result.events[0], result.events[-1]
+    assert first.kind is EventKind.RUN_STARTED
+    assert first.data == {"variant": "ppc", "plant": "sim", "duration_s": 0.5, "rate_hz": 1000.0}
+    assert last.kind is EventKind.RUN_STOPPED
+    assert last.data == {
+        "status": "completed",
+        "reason": "",
+        "samples": 500,
+        "deadline_misses": 0,
+    }
+    assert result.status is Status.COMPLETED
+    # the metrics count the funnel events the run logged
+    pitch, yaw = funnel_counts(result.events)
+    assert (result.metrics["pitch"]["funnel_events"], result.metrics["yaw"]["funnel_events"]) == (
+        pitch,
+        yaw,
+    )
+
+
+def test_taps_get_every_row_once_and_the_result_at_close():
+    tap = RecordingTap()
+    result = run_experiment(sim_config(**{"recording.block_samples": 64}), taps=[tap])
+    assert tap.rows == len(result.samples) == 500
+    assert np.array_equal(np.concatenate(tap.blocks), result.samples)
+    assert tap.closed is result
+
+
+def test_stop_ends_gracefully_and_estop_logs_a_last_sample_at_zero_volts():
+    control = RunControl()
+    tap = RecordingTap(at_sample=lambda n, row: n == 100 and control.stop("enough"))
+    stopped = run_experiment(sim_config(), taps=[tap], control=control)
+    assert (stopped.status, stopped.reason, len(stopped.samples)) == (Status.STOPPED, "enough", 100)
+
+    control = RunControl()
+    tap = RecordingTap(at_sample=lambda n, row: n == 100 and control.estop("button"))
+    estopped = run_experiment(sim_config(), taps=[tap], control=control)
+    assert (estopped.status, len(estopped.samples)) == (Status.ESTOPPED, 101)
+    assert estopped.column("u_pitch")[-1] == 0.0 and estopped.column("u_yaw")[-1] == 0.0
+    assert estopped.column("u_pitch")[-2] != 0.0
+    assert [e.kind for e in estopped.events][-2:] == [EventKind.ESTOP, EventKind.RUN_STOPPED]
+
+
+def test_a_reference_request_takes_effect_at_the_next_sample():
+    control = RunControl()
+    hold = Hold(0.1, -0.2)
+    tap = RecordingTap(at_sample=lambda n, row: n == 200 and control.set_reference(hold))
+    result = run_experiment(sim_config(), taps=[tap], control=control)
+    assert result.column("pitch_ref")[200:].tolist() == [0.1] * 300
+    assert result.column("yaw_ref")[200:].tolist() == [-0.2] * 300
+    assert result.column("pitch_ref")[199] != 0.1
+    (changed,) = [e for e in result.events if e.kind is EventKind.REFERENCE]
+    assert changed.step == 200
+
+
+class FailingPlant(SimPlant):
+    """The simulator, losing its link after ``fail_after`` reads (a driver fault)."""
+
+    def __init__(self, plant: SimPlant, fail_after: int) -> None:
+        self.__dict__.update(plant.__dict__)
+        self.fail_after = fail_after
+        self.reads = 0
+        self.safed = 0
+
+    def read(self):
+        self.reads += 1
+        if self.reads > self.fail_after:
+            raise DriverError("link lost")
+        return super().read()
+
+    def safe(self) -> None:
+        self.safed += 1
+        super().safe()
+
+
+def test_a_driver_fault_is_logged_safed_and_closes_the_taps():
+    cfg = sim_config()
+    plant = FailingPlant(open_plant(cfg), fail_after=50)
+    tap = RecordingTap()
+    result = run_experiment(cfg, driver=plant, taps=[tap])
+    assert (result.status, result.reason, len(result.samples)) == (Status.FAULT, "link lost", 50)
+    assert plant.safed == 1
+    (fault,) = [e for e in result.events if e.kind is EventKind.FAULT]
+    assert fault.data == {"cause": "fault"} and fault.step == 50
+    assert tap.closed is result
