@@ -49,8 +49,10 @@ RIG_LIMITS = VoltageLimits(-24.0, 24.0, -15.0, 15.0)
 #: the device zeroes its outputs after ``SERIAL_WATCHDOG_MS`` without a valid command (the
 #: host died or hangs); the host stops after ``SERIAL_STALE_S`` without a valid answer (the
 #: device died or hangs), before the watchdog would; an answer later than ``SERIAL_RETRY_S``
-#: after its command is asked for again (a lost frame). Here, not in serial_daq: the config
-#: reads them, and importing pyserial on every start-up would cost ~17 ms.
+#: after its command is asked for again (a lost frame); ``SERIAL_BAUDRATE`` is the link's
+#: speed [bit/s]. Here, not in serial_daq: the config reads them, and importing pyserial on
+#: every start-up would cost ~17 ms.
+SERIAL_BAUDRATE = 1_000_000
 SERIAL_WATCHDOG_MS = 100
 SERIAL_STALE_S = 0.05
 SERIAL_RETRY_S = 0.0005

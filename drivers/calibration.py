@@ -11,7 +11,9 @@ from dataclasses import dataclass
 
 PITCH_COUNTS_PER_REV = 4096
 YAW_COUNTS_PER_REV = 8192
-PITCH_REST_RAD = math.radians(-40.5)  #: pitch at rest, where the encoder count is zeroed
+PITCH_REST_DEG = -40.5  #: pitch at rest, where the encoder count is zeroed [deg]
+PITCH_REST_RAD = math.radians(PITCH_REST_DEG)  #: the same [rad]
+VELOCITY_CUTOFF_HZ = 50.0  #: default cut-off of the filtered derivative giving the rates [Hz]
 
 
 def rest_on_pitch_stop(pitch: float, pitch_rate: float) -> tuple[float, float]:

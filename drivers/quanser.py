@@ -35,13 +35,21 @@ from typing import Any
 import numpy as np
 
 from drivers.base import RIG_LIMITS, Measurement, VoltageLimits
-from drivers.calibration import EncoderCalibration, VelocityFilter
+from drivers.calibration import VELOCITY_CUTOFF_HZ, EncoderCalibration, VelocityFilter
 from heli_service.errors import DriverError
 
 MISSING_SDK = (
     "the Quanser HIL driver needs Quanser's Python API (quanser.hardware, part of the Quanser "
     "SDK / QUARC; not on PyPI): install it from Quanser, or use --plant sim / --plant serial"
 )
+# Defaults of :class:`QuanserHILDriver`, read by the config's ``[plant.quanser]`` too.
+CARD_TYPE = "q8_usb"  #: Quanser's board type string
+CARD_ID = "0"  #: the first board of that type
+ENCODER_CHANNELS = (0, 1)  #: encoder inputs (pitch, yaw)
+ANALOG_CHANNELS = (0, 1)  #: analog outputs (pitch motor, yaw motor)
+WATCHDOG_TIMEOUT_S = 0.1  #: the card zeroes its outputs this long without a reload [s]
+AMPLIFIER_GAIN = 3.0  #: motor volts per card volt (a VoltPAQ at ×3)
+DAC_RANGE_V = 10.0  #: the card's analog output range ± [V]
 #: ``num_samples`` of a task that runs until stopped, if the API has no ``HIL.INFINITE``
 _RUN_UNTIL_STOPPED = 2**31 - 1
 
@@ -102,17 +110,17 @@ class QuanserHILDriver:
 
     def __init__(
         self,
-        card_type: str = "q8_usb",
-        card_id: str = "0",
-        encoder_channels: Sequence[int] = (0, 1),
-        analog_channels: Sequence[int] = (0, 1),
+        card_type: str = CARD_TYPE,
+        card_id: str = CARD_ID,
+        encoder_channels: Sequence[int] = ENCODER_CHANNELS,
+        analog_channels: Sequence[int] = ANALOG_CHANNELS,
         period_s: float = 1e-3,
         limits: VoltageLimits = RIG_LIMITS,
         calibration: EncoderCalibration | None = None,
-        velocity_cutoff_hz: float = 50.0,
-        watchdog_timeout_s: float = 0.1,
-        amplifier_gain: float = 3.0,
-        dac_range_v: float = 10.0,
+        velocity_cutoff_hz: float = VELOCITY_CUTOFF_HZ,
+        watchdog_timeout_s: float = WATCHDOG_TIMEOUT_S,
+        amplifier_gain: float = AMPLIFIER_GAIN,
+        dac_range_v: float = DAC_RANGE_V,
         hil_module: Any = None,
     ) -> None:
         if not (math.isfinite(period_s) and period_s > 0):

@@ -19,13 +19,14 @@ import serial
 
 from drivers.base import (
     RIG_LIMITS,
+    SERIAL_BAUDRATE,
     SERIAL_RETRY_S,
     SERIAL_STALE_S,
     SERIAL_WATCHDOG_MS,
     Measurement,
     VoltageLimits,
 )
-from drivers.calibration import EncoderCalibration, VelocityFilter
+from drivers.calibration import VELOCITY_CUTOFF_HZ, EncoderCalibration, VelocityFilter
 from drivers.protocol import (
     FLAG_ESTOP,
     FLAG_WATCHDOG,
@@ -57,11 +58,11 @@ class SerialDriver:
         *,
         limits: VoltageLimits = RIG_LIMITS,
         calibration: EncoderCalibration | None = None,
-        velocity_cutoff_hz: float = 50.0,
+        velocity_cutoff_hz: float = VELOCITY_CUTOFF_HZ,
         watchdog_ms: int = SERIAL_WATCHDOG_MS,
         stale_s: float = SERIAL_STALE_S,
         retry_s: float = SERIAL_RETRY_S,
-        baudrate: int = 1_000_000,
+        baudrate: int = SERIAL_BAUDRATE,
         handshake_timeout_s: float = 2.0,
     ) -> None:
         self.port = port

@@ -20,11 +20,15 @@ from drivers.base import Measurement, VoltageLimits
 from drivers.calibration import (
     PITCH_COUNTS_PER_REV,
     PITCH_REST_RAD,
+    VELOCITY_CUTOFF_HZ,
     YAW_COUNTS_PER_REV,
     VelocityFilter,
     rest_on_pitch_stop,
 )
 from heli_service.core.model import HeliParams, rk4_step
+
+#: where the rates come from: the model's own ("true") or a filtered derivative of the angle
+VelocitySource = Literal["true", "filtered"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,8 +38,8 @@ class Realism:
     quantize: bool = False  #: round angles to encoder counts
     pitch_counts_per_rev: int = PITCH_COUNTS_PER_REV
     yaw_counts_per_rev: int = YAW_COUNTS_PER_REV
-    velocity: Literal["true", "filtered"] = "true"  #: "filtered": derivative of measured angle
-    velocity_cutoff_hz: float = 50.0  #: first-order cut-off of the filtered derivative [Hz]
+    velocity: VelocitySource = "true"  #: "filtered": derivative of measured angle
+    velocity_cutoff_hz: float = VELOCITY_CUTOFF_HZ  #: cut-off of the filtered derivative [Hz]
     noise_std_rad: tuple[float, float] = (0.0, 0.0)  #: white angle noise per axis [rad]
     input_delay_samples: int = 0  #: whole samples between write and effect
     motor_lag_s: float = 0.0  #: first-order motor/amplifier time constant [s]
