@@ -2,7 +2,8 @@
 
 Every section forbids unknown keys and every number is range-checked, so a typo or an
 impossible value is a :class:`~heli_service.errors.ConfigError` that names the key.
-Defaults reproduce the seed's simulation (§4).
+Defaults reproduce the seed's simulation (§4); each is taken from the frozen dataclass or
+the driver constant it configures, never restated here.
 """
 
 from __future__ import annotations
@@ -14,9 +15,22 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from drivers.base import SERIAL_RETRY_S, SERIAL_STALE_S, SERIAL_WATCHDOG_MS, VoltageLimits
-from drivers.sim import Realism
-from heli_service.core.controller import ControllerParams
+from drivers import quanser
+from drivers.base import (
+    SERIAL_BAUDRATE,
+    SERIAL_RETRY_S,
+    SERIAL_STALE_S,
+    SERIAL_WATCHDOG_MS,
+    VoltageLimits,
+)
+from drivers.calibration import (
+    PITCH_COUNTS_PER_REV,
+    PITCH_REST_DEG,
+    VELOCITY_CUTOFF_HZ,
+    YAW_COUNTS_PER_REV,
+)
+from drivers.sim import Realism, VelocitySource
+from heli_service.core.controller import ControllerParams, FunnelPolicy
 from heli_service.core.model import HeliParams
 from heli_service.core.reference import Hold, Reference, Sine, Steps
 from heli_service.errors import ConfigError
@@ -72,26 +86,33 @@ class ModelScale(_Section):
     g: Positive = 1.0
 
 
+_REALISM = Realism()
+
+
 class RealismConfig(_Section):
     """``[plant.realism]``: what makes the simulator as hard as the rig (DESIGN §3)."""
 
-    quantize: bool = False
-    velocity: Literal["true", "filtered"] = "true"
-    velocity_cutoff_hz: Positive = 50.0
-    noise_std_rad: tuple[NonNegative, NonNegative] = (0.0, 0.0)
-    input_delay_samples: Annotated[int, Field(ge=0, le=1000)] = 0
-    motor_lag_s: NonNegative = 0.0
-    mechanical_stop: bool = False  #: pitch rests on the rig's stop at −40.5° instead of falling
+    quantize: bool = _REALISM.quantize
+    velocity: VelocitySource = _REALISM.velocity
+    velocity_cutoff_hz: Positive = _REALISM.velocity_cutoff_hz
+    noise_std_rad: tuple[NonNegative, NonNegative] = _REALISM.noise_std_rad
+    input_delay_samples: Annotated[int, Field(ge=0, le=1000)] = _REALISM.input_delay_samples
+    motor_lag_s: NonNegative = _REALISM.motor_lag_s
+    #: pitch rests on the rig's stop at −40.5° instead of falling
+    mechanical_stop: bool = _REALISM.mechanical_stop
 
     def build(self) -> Realism:
         return Realism(**self.model_dump())
 
 
+_SIM_LIMITS = VoltageLimits()
+
+
 class LimitsConfig(_Section):
     """Voltage limits enforced by the driver [V]: ``[min, max]`` per axis."""
 
-    pitch_v: tuple[Finite, Finite] = (-24.0, 24.0)
-    yaw_v: tuple[Finite, Finite] = (-24.0, 24.0)
+    pitch_v: tuple[Finite, Finite] = (_SIM_LIMITS.pitch_min, _SIM_LIMITS.pitch_max)
+    yaw_v: tuple[Finite, Finite] = (_SIM_LIMITS.yaw_min, _SIM_LIMITS.yaw_max)
 
     @model_validator(mode="after")
     def _ordered(self) -> LimitsConfig:
@@ -108,12 +129,12 @@ class LimitsConfig(_Section):
 class CalibrationConfig(_Section):
     """Encoder calibration of the rig (hardware plants)."""
 
-    pitch_counts_per_rev: Annotated[int, Field(ge=1)] = 4096
-    yaw_counts_per_rev: Annotated[int, Field(ge=1)] = 8192
-    pitch_zero_deg: Finite = -40.5  #: pitch at count 0 (the rest position) [deg]
+    pitch_counts_per_rev: Annotated[int, Field(ge=1)] = PITCH_COUNTS_PER_REV
+    yaw_counts_per_rev: Annotated[int, Field(ge=1)] = YAW_COUNTS_PER_REV
+    pitch_zero_deg: Finite = PITCH_REST_DEG  #: pitch at count 0 (the rest position) [deg]
     pitch_sign: Literal[1, -1] = 1
     yaw_sign: Literal[1, -1] = 1
-    velocity_cutoff_hz: Positive = 50.0  #: filtered derivative for the rates
+    velocity_cutoff_hz: Positive = VELOCITY_CUTOFF_HZ  #: filtered derivative for the rates
 
     def build(self):
         from drivers.calibration import EncoderCalibration
@@ -131,7 +152,7 @@ class SerialConfig(_Section):
     """The serial DAQ bridge (``--plant serial``); see docs/serial-protocol.md."""
 
     port: str | None = None  #: e.g. /dev/ttyUSB0, or the path `heli emulator` prints
-    baudrate: Annotated[int, Field(ge=1200)] = 1_000_000
+    baudrate: Annotated[int, Field(ge=1200)] = SERIAL_BAUDRATE
     #: the device zeroes its outputs after this long without a valid command (host gone)
     watchdog_ms: Annotated[int, Field(ge=1, le=65535)] = SERIAL_WATCHDOG_MS
     #: no valid measurement this long after a command: the host stops safely (device gone)
@@ -140,17 +161,21 @@ class SerialConfig(_Section):
     retry_ms: Positive = SERIAL_RETRY_S * 1e3
 
 
+_Channel = Annotated[int, Field(ge=0)]
+
+
 class QuanserConfig(_Section):
     """A Quanser HIL card (``--plant quanser``), through Quanser's own Python API."""
 
-    card_type: str = "q8_usb"
-    card_id: str = "0"
-    encoder_channels: tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]] = (0, 1)
-    analog_channels: tuple[Annotated[int, Field(ge=0)], Annotated[int, Field(ge=0)]] = (0, 1)
-    watchdog_s: Positive = 0.1  #: the card zeroes its outputs after this long without reload
+    card_type: str = quanser.CARD_TYPE
+    card_id: str = quanser.CARD_ID
+    encoder_channels: tuple[_Channel, _Channel] = quanser.ENCODER_CHANNELS
+    analog_channels: tuple[_Channel, _Channel] = quanser.ANALOG_CHANNELS
+    #: the card zeroes its outputs after this long without reload
+    watchdog_s: Positive = quanser.WATCHDOG_TIMEOUT_S
     #: motor volts per card volt (VoltPAQ ×1 or ×3): CHECK ON THE RIG, every voltage scales with it
-    amplifier_gain: Positive = 3.0
-    dac_range_v: Positive = 10.0  #: the card's analog output range ± [V]
+    amplifier_gain: Positive = quanser.AMPLIFIER_GAIN
+    dac_range_v: Positive = quanser.DAC_RANGE_V  #: the card's analog output range ± [V]
 
 
 class PlantConfig(_Section):
@@ -180,27 +205,30 @@ class PlantConfig(_Section):
         return RIG_LIMITS if self.kind in HARDWARE_PLANTS else VoltageLimits()
 
 
+_SEED = ControllerParams()
+
+
 class ControllerConfig(_Section):
     """``[controller]``: gains and design choices; ``[controller.model]`` the nominal model."""
 
-    k1: tuple[Positive, Positive] = (18.0, 18.0)
-    k2: tuple[Positive, Positive] = (18.0, 18.0)
-    gamma_w: NonNegative = 15.0
-    psi_xi: NonNegative = 2.0
-    sigma_w: NonNegative = 0.01
-    sigma_xi: NonNegative = 0.01
-    k_m: Annotated[float, Field(gt=0, lt=1)] = 0.03
-    decay: Positive = 1.5
-    vartheta: Positive = 2.0
-    beta: Positive = 0.01
-    epsilon: Positive = 0.45
-    nodes: Annotated[int, Field(ge=1, le=4096)] = 32
-    rbf_variance: Positive = 16.0
-    rbf_centre_range: Positive = 1.0
-    u_max: tuple[Positive, Positive] = (24.0, 24.0)
-    gain_floor: Annotated[float, Field(gt=0, le=1)] = 0.05
-    funnel_policy: Literal["reanchor", "clamp", "abort"] = "reanchor"
-    funnel_margin: Annotated[float, Field(gt=0, lt=0.5)] = 1e-3
+    k1: tuple[Positive, Positive] = _SEED.k1
+    k2: tuple[Positive, Positive] = _SEED.k2
+    gamma_w: NonNegative = _SEED.gamma_w
+    psi_xi: NonNegative = _SEED.psi_xi
+    sigma_w: NonNegative = _SEED.sigma_w
+    sigma_xi: NonNegative = _SEED.sigma_xi
+    k_m: Annotated[float, Field(gt=0, lt=1)] = _SEED.k_m
+    decay: Positive = _SEED.decay
+    vartheta: Positive = _SEED.vartheta
+    beta: Positive = _SEED.beta
+    epsilon: Positive = _SEED.epsilon
+    nodes: Annotated[int, Field(ge=1, le=4096)] = _SEED.nodes
+    rbf_variance: Positive = _SEED.rbf_variance
+    rbf_centre_range: Positive = _SEED.rbf_centre_range
+    u_max: tuple[Positive, Positive] = _SEED.u_max
+    gain_floor: Annotated[float, Field(gt=0, le=1)] = _SEED.gain_floor
+    funnel_policy: FunnelPolicy = _SEED.funnel_policy
+    funnel_margin: Annotated[float, Field(gt=0, lt=0.5)] = _SEED.funnel_margin
     model: ModelParams = ModelParams()
 
     def build(self, global_ppc: bool, seed: int) -> ControllerParams:
