@@ -101,8 +101,13 @@ class RealismConfig(_Section):
     #: pitch rests on the rig's stop at −40.5° instead of falling
     mechanical_stop: bool = _REALISM.mechanical_stop
 
-    def build(self) -> Realism:
-        return Realism(**self.model_dump())
+    def build(self, calibration: CalibrationConfig) -> Realism:
+        """The simulator's realism; ``quantize`` rounds to ``calibration``'s counts per rev."""
+        return Realism(
+            **self.model_dump(),
+            pitch_counts_per_rev=calibration.pitch_counts_per_rev,
+            yaw_counts_per_rev=calibration.yaw_counts_per_rev,
+        )
 
 
 _SIM_LIMITS = VoltageLimits()

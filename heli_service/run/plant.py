@@ -19,7 +19,7 @@ def open_plant(cfg: Config) -> Driver:
             cfg.run.x0,
             period,
             limits=limits,
-            realism=plant.realism.build(),
+            realism=plant.realism.build(plant.calibration),
             substeps=plant.substeps,
             seed=cfg.run.seed,
         )
