@@ -26,6 +26,7 @@ from drivers.calibration import (
     rest_on_pitch_stop,
 )
 from heli_service.core.model import HeliParams, rk4_step
+from heli_service.errors import ConfigError
 
 #: where the rates come from: the model's own ("true") or a filtered derivative of the angle
 VelocitySource = Literal["true", "filtered"]
@@ -50,7 +51,8 @@ class SimPlant:
     """Integrates the helicopter with RK4 under zero-order hold, ``substeps`` per sample.
 
     Time advances by one ``period_s`` on each :meth:`write`; :meth:`read` returns the state at
-    the current time as a sensor would see it.
+    the current time as a sensor would see it. With ``realism.mechanical_stop``, an initial
+    pitch below the stop is a :class:`~heli_service.errors.ConfigError` (the one check of it).
     """
 
     kind = "sim"
@@ -68,9 +70,9 @@ class SimPlant:
         self.params = params
         self.realism = realism or Realism()
         if self.realism.mechanical_stop and x0[0] < PITCH_REST_RAD:
-            raise ValueError(
+            raise ConfigError(
                 f"initial pitch {x0[0]:.3f} rad is below the mechanical stop at "
-                f"{PITCH_REST_RAD:.4f} rad (plant.realism.mechanical_stop)"
+                f"{PITCH_REST_RAD:.4f} rad; change --x0 or plant.realism.mechanical_stop"
             )
         self.state = (float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3]))
         self.period_s = period_s

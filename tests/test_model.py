@@ -16,6 +16,7 @@ from drivers.base import VoltageLimits
 from drivers.sim import Realism, SimPlant
 from heli_service.core import model
 from heli_service.core.model import HeliParams
+from heli_service.errors import ConfigError
 
 PERIOD = 1e-3  #: 1 kHz
 X0 = (0.2, 0.2, 0.2, 0.2)
@@ -292,7 +293,7 @@ def test_mechanical_stop_holds_the_body_at_rest_and_leaves_flight_alone() -> Non
         free.write(20.0, 0.0)
     assert free.state[0] > rest + 0.5
     np.testing.assert_allclose(lifted.state, free.state, rtol=0, atol=1e-12)
-    with pytest.raises(ValueError, match="below the mechanical stop"):
+    with pytest.raises(ConfigError, match="below the mechanical stop"):
         SimPlant(
             HeliParams(),
             (rest - 0.01, 0.0, 0.0, 0.0),

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 from collections import deque
 
-from drivers.calibration import PITCH_REST_RAD
 from heli_service.config import Config
 from heli_service.errors import ConfigError, SafetyTrip
 
@@ -15,7 +14,9 @@ MAX_SAMPLES = 3_600_000  # 1 h at 1 kHz: the in-memory result stays below ~0.7 G
 def check_start(cfg: Config) -> None:
     """Refuse a start outside the safety envelope before anything is energised.
 
-    On hardware x0 is whatever the rig is at: its first measurement is checked instead.
+    On hardware x0 is whatever the rig is at: its first measurement is checked instead. An
+    x0 below the simulated mechanical stop is refused by the simulator itself when
+    :func:`~heli_service.run.plant.open_plant` builds it, right after this check.
     """
     pitch, yaw = cfg.run.x0[0], cfg.run.x0[1]
     s = cfg.safety
@@ -30,11 +31,6 @@ def check_start(cfg: Config) -> None:
         raise ConfigError(
             f"initial yaw {yaw:.3f} rad is outside the envelope ±{s.yaw_limit_rad:.3f} rad;"
             " change --x0 or safety.yaw_limit_rad"
-        )
-    if cfg.plant.kind == "sim" and cfg.plant.realism.mechanical_stop and pitch < PITCH_REST_RAD:
-        raise ConfigError(
-            f"initial pitch {pitch:.3f} rad is below the mechanical stop at {PITCH_REST_RAD:.4f}"
-            " rad; change --x0 or plant.realism.mechanical_stop"
         )
     n = round(cfg.run.duration_s * cfg.run.rate_hz)
     if n > MAX_SAMPLES:
