@@ -21,17 +21,16 @@ Choices the seed leaves open (DESIGN §2), each a field of :class:`ControllerPar
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Literal, NamedTuple
 
 import numpy as np
 
 from heli_service.core import ppc
-from heli_service.core.model import HeliParams, drift_and_gain
+from heli_service.core.model import AXES, HeliParams, drift_and_gain
 from heli_service.core.reference import RefSample
 
 FunnelPolicy = Literal["reanchor", "clamp", "abort"]
-AXES = ("pitch", "yaw")
 NN_INPUTS = 10
 
 
@@ -60,10 +59,6 @@ class ControllerParams:
     funnel_policy: FunnelPolicy = "reanchor"
     funnel_margin: float = 1e-3  #: |Ψ| ≥ 1 − margin counts as reaching the funnel
     model: HeliParams = field(default_factory=HeliParams)  #: the controller's nominal model
-
-    def as_dict(self) -> dict:
-        """Plain-data view (for recording metadata)."""
-        return asdict(self)
 
 
 def rbf_centres(params: ControllerParams) -> np.ndarray:

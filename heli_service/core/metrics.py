@@ -1,19 +1,22 @@
 """Tracking metrics of one run (DESIGN §9): pure functions over sampled signals.
 
-Integrals use the trapezoidal rule over the samples' own times. Per axis:
+Integrals use the trapezoidal rule over the samples' own times, t counted from the first
+sample. Per axis, the :data:`METRIC_NAMES`:
 
-``iae``, ``ise``, ``itae`` (∫|e|, ∫e², ∫t|e| dt), ``max_abs_e``, ``rms_e`` [rad],
+``iae``, ``ise``, ``itae`` (∫|e| dt [rad s], ∫e² dt [rad² s], ∫t|e| dt [rad s²]),
+``max_abs_e``, ``rms_e`` [rad]; ``iae_settled``, ``max_abs_e_settled``, ``rms_e_settled``: the
+same three over t ≥ ``settle_s`` (NaN for the last two when no sample is that late);
 ``time_in_bound`` (fraction of samples with |e| < I(ω)), ``violations`` (episodes of
-|e| ≥ I(ω)), ``funnel_events``, ``energy`` (∫U² dt [V² s]), ``saturated_fraction``
-(fraction of samples where U ≠ v). Each of the first five also with a ``_settled`` suffix:
-the same over t ≥ ``settle_s``.
+|e| ≥ I(ω)), ``funnel_events`` (as counted by the caller), ``energy`` (∫U² dt [V² s]),
+``saturated_fraction`` (fraction of samples where U ≠ v).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-AXES = ("pitch", "yaw")
+from heli_service.core.model import AXES
+
 METRIC_NAMES = (
     "iae",
     "ise",

@@ -10,9 +10,9 @@ which is what is used here.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
-PARAM_NAMES: tuple[str, ...] = ("Jp", "Jy", "m", "lcm", "Kpp", "Kpy", "Kyp", "Kyy", "Dp", "Dy", "g")
+AXES = ("pitch", "yaw")  #: the plant's two axes, in the order of every per-axis pair
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,14 +30,6 @@ class HeliParams:
     Dp: float = 0.800  #: pitch viscous friction [N m s / rad]
     Dy: float = 0.318  #: yaw viscous friction [N m s / rad]
     g: float = 9.81  #: gravitational acceleration [m / s^2]
-
-    def scaled(self, factors: dict[str, float]) -> HeliParams:
-        """Return a copy with each named parameter multiplied by its factor (model mismatch)."""
-        return replace(self, **{name: getattr(self, name) * k for name, k in factors.items()})
-
-    def as_dict(self) -> dict[str, float]:
-        """Parameters by name, in the order of :data:`PARAM_NAMES`."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
 def drift_and_gain(
