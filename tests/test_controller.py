@@ -10,7 +10,7 @@ from conftest import MISMATCH_TOML
 
 from heli_service import config
 from heli_service.core import ppc
-from heli_service.core.controller import AdaptiveController, ControllerParams, _secant_slope
+from heli_service.core.controller import AdaptiveController, ControllerParams, secant_slope
 from heli_service.core.reference import Sine
 from heli_service.errors import ConfigError
 from heli_service.run.loop import run_experiment
@@ -187,10 +187,10 @@ def test_envelope_trip_when_the_plant_cannot_hold_pitch():
 
 def test_secant_slope_is_the_mean_value_slope_of_tanh_saturation():
     u_max = 24.0
-    assert _secant_slope(0.0, u_max, 0.05) == 1.0
+    assert secant_slope(0.0, u_max, 0.05) == 1.0
     for v in (-30.0, -5.0, 0.3, 12.0, 48.0):
-        assert _secant_slope(v, u_max, 1e-6) * v == pytest.approx(u_max * math.tanh(v / u_max))
-    assert _secant_slope(1e4, u_max, 0.05) == 0.05
+        assert secant_slope(v, u_max, 1e-6) * v == pytest.approx(u_max * math.tanh(v / u_max))
+    assert secant_slope(1e4, u_max, 0.05) == 0.05
 
 
 def test_control_law_solves_the_coupled_input_matrix():

@@ -8,7 +8,7 @@ sample (explicit Euler for Ŵ and Ξ̂, exact discretisation for the τ filter).
 Choices the seed leaves open (DESIGN §2), each a field of :class:`ControllerParams`:
 
 * ``H = h_v∞`` is taken as the secant slope h(v⁻)/v⁻ at the previous sample's v, floored at
-  ``gain_floor`` so P·H stays invertible.
+  ``gain_floor`` so P·H stays invertible (:func:`secant_slope`).
 * v inside the NN input Z is the previous sample's v, divided by ``u_max`` to be O(1).
 * RBF centres are uniform in ``[−rbf_centre_range, rbf_centre_range]^10`` from ``rbf_seed``;
   the width is ``ζ² = rbf_variance`` in ``S_j = exp(−‖Z − c_j‖²/ζ²)``.
@@ -102,8 +102,23 @@ def _sat(v: float, limit: float) -> float:
     return limit if v > limit else (-limit if v < -limit else v)
 
 
-def _secant_slope(v: float, u_max: float, floor: float) -> float:
-    """h(v)/v for h(v) = u_max tanh(v/u_max); 1 at v = 0; never below ``floor``."""
+def secant_slope(v: float, u_max: float, floor: float) -> float:
+    """The controller's H: the secant slope h(v)/v of the saturation h(v) = u_max tanh(v/u_max).
+
+    Parameters
+    ----------
+    v:
+        The controller output the slope is taken at [V] (the previous sample's v).
+    u_max:
+        The saturation level [V].
+    floor:
+        Lower bound of the result, so that P·H stays invertible for large |v|.
+
+    Returns
+    -------
+    float
+        h(v)/v in (0, 1], 1 at v = 0, never below ``floor``.
+    """
     x = v / u_max
     slope = 1.0 if abs(x) < 1e-8 else math.tanh(x) / x
     return slope if slope > floor else floor
@@ -257,8 +272,8 @@ class AdaptiveController:
         rhs_y = -q_y - nn_y - rho1_y * z1_y - p.k2[1] * z2_y - tanh_y * xi_y + tau_dot_y
 
         # v = (P H)⁻¹ rhs with H = diag(h_p, h_y): solve the 2×2 system in closed form.
-        h_p = _secant_slope(v_prev[0], u_max_p, p.gain_floor)
-        h_y = _secant_slope(v_prev[1], u_max_y, p.gain_floor)
+        h_p = secant_slope(v_prev[0], u_max_p, p.gain_floor)
+        h_y = secant_slope(v_prev[1], u_max_y, p.gain_floor)
         det = p11 * p22 - p12 * p21
         v_p = (p22 * rhs_p - p12 * rhs_y) / (det * h_p)
         v_y = (p11 * rhs_y - p21 * rhs_p) / (det * h_y)
