@@ -2,12 +2,214 @@
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import math
+from pathlib import Path
 
 import pytest
 
+from drivers.base import RIG_LIMITS, VoltageLimits
+from drivers.calibration import PITCH_REST_RAD, EncoderCalibration
+from drivers.quanser import QuanserHILDriver
+from drivers.serial_daq import SerialDriver
+from drivers.sim import Realism
 from heli_service import config
+from heli_service.core.controller import ControllerParams
+from heli_service.core.model import HeliParams
+from heli_service.errors import ConfigError
 from heli_service.run.plant import open_plant
+
+
+def _fields(obj) -> dict:
+    """A dataclass's fields by name, one level deep (nested dataclasses kept as values)."""
+    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
+
+
+def _defaults(function) -> dict:
+    return {
+        name: param.default
+        for name, param in inspect.signature(function).parameters.items()
+        if param.default is not inspect.Parameter.empty
+    }
+
+
+# -- defaults: each stated once, in the core or the driver, and the config takes it ---------
+
+
+def test_controller_defaults_are_controller_params():
+    built = config.ControllerConfig().build(global_ppc=True, seed=0)
+    assert _fields(built) == _fields(ControllerParams())
+    # every field of ControllerParams is a key of [controller], except the two from [run]
+    keys = set(config.ControllerConfig.model_fields)
+    assert keys == set(_fields(ControllerParams())) - {"global_ppc", "rbf_seed"}
+    ablation = config.ControllerConfig().build(global_ppc=False, seed=7)
+    assert (ablation.global_ppc, ablation.rbf_seed) == (False, 7)
+
+
+def test_model_defaults_are_heli_params():
+    assert _fields(config.ModelParams().build()) == _fields(HeliParams())
+    assert set(config.ModelParams.model_fields) == set(_fields(HeliParams()))
+    assert set(config.ModelScale.model_fields) == set(_fields(HeliParams()))
+    assert config.PlantConfig().true_params() == HeliParams()
+    assert config.ControllerConfig().build(True, 0).model == HeliParams()
+
+
+def test_realism_defaults_are_the_simulators():
+    built = config.RealismConfig().build(config.CalibrationConfig())
+    assert _fields(built) == _fields(Realism())
+    assert set(config.RealismConfig.model_fields) == set(_fields(Realism())) - {
+        "pitch_counts_per_rev",  # from [plant.calibration]
+        "yaw_counts_per_rev",
+    }
+
+
+def test_limits_default_to_the_drivers():
+    assert config.LimitsConfig().build() == VoltageLimits()
+    assert config.PlantConfig().voltage_limits() == VoltageLimits()
+    assert config.PlantConfig(kind="serial").voltage_limits() == RIG_LIMITS
+    given = config.PlantConfig(limits=config.LimitsConfig(yaw_v=(-15.0, 10.0)))
+    assert given.voltage_limits() == VoltageLimits(-24.0, 24.0, -15.0, 10.0)
+
+
+def test_calibration_defaults_are_the_encoders():
+    cal = config.CalibrationConfig()
+    assert cal.build() == EncoderCalibration()
+    assert cal.build().pitch_zero_rad == PITCH_REST_RAD
+    for driver in (SerialDriver.__init__, QuanserHILDriver.__init__):
+        assert _defaults(driver)["velocity_cutoff_hz"] == cal.velocity_cutoff_hz
+    assert config.RealismConfig().velocity_cutoff_hz == cal.velocity_cutoff_hz
+
+
+def test_driver_sections_default_to_the_drivers():
+    quanser, card = config.QuanserConfig(), _defaults(QuanserHILDriver.__init__)
+    assert quanser.card_type == card["card_type"] and quanser.card_id == card["card_id"]
+    assert quanser.encoder_channels == tuple(card["encoder_channels"])
+    assert quanser.analog_channels == tuple(card["analog_channels"])
+    assert quanser.watchdog_s == card["watchdog_timeout_s"]
+    assert quanser.amplifier_gain == card["amplifier_gain"]
+    assert quanser.dac_range_v == card["dac_range_v"]
+    serial, link = config.SerialConfig(), _defaults(SerialDriver.__init__)
+    assert serial.baudrate == link["baudrate"] and serial.watchdog_ms == link["watchdog_ms"]
+    assert serial.stale_ms * 1e-3 == pytest.approx(link["stale_s"], rel=1e-12)
+    assert serial.retry_ms * 1e-3 == pytest.approx(link["retry_s"], rel=1e-12)
+
+
+# -- validation: one line naming the key ---------------------------------------------------
+
+
+def _error(data: dict) -> str:
+    with pytest.raises(ConfigError) as caught:
+        config.validate(data)
+    message = str(caught.value)
+    assert "\n" not in message
+    return message
+
+
+@pytest.mark.parametrize(
+    "data, message",
+    [
+        ({"controller": {"k3": 1.0}}, "config: unknown key 'controller.k3'"),
+        (
+            {"plant": {"realism": {"quantise": True}}},
+            "config: unknown key 'plant.realism.quantise'",
+        ),
+        ({"bogus": 1}, "config: unknown key 'bogus'"),
+        ({"controller": {"k_m": 1.5}}, "config: 'controller.k_m': input should be less than 1"),
+        ({"controller": {"k1": [1.0]}}, "config: 'controller.k1': too few values"),
+        ({"controller": {"k1": [1.0, -2.0]}}, "config: 'controller.k1': input should be greater"),
+        ({"controller": {"beta": math.inf}}, "config: 'controller.beta': input should be a finite"),
+        ({"controller": {"funnel_policy": "x"}}, "config: 'controller.funnel_policy': input"),
+        ({"plant": {"realism": {"velocity": "x"}}}, "config: 'plant.realism.velocity': input"),
+        (
+            {"plant": {"realism": {"input_delay_samples": -1}}},
+            "config: 'plant.realism.input_delay_samples': input should be greater than or equal",
+        ),
+        (
+            {"plant": {"calibration": {"pitch_counts_per_rev": 0}}},
+            "config: 'plant.calibration.pitch_counts_per_rev': input should be greater",
+        ),
+        (
+            {"plant": {"limits": {"pitch_v": [1.0, 24.0]}}},
+            "config: 'plant.limits': pitch_v must satisfy min <= 0 <= max, got [1.0, 24.0]",
+        ),
+        ({"run": {"x0": [0.0, 0.0, 0.0, math.nan]}}, "config: 'run.x0': input should be a finite"),
+    ],
+)
+def test_bad_values_are_one_line_naming_the_key(data, message):
+    assert _error(data).startswith(message)
+
+
+def test_the_offending_value_is_shown():
+    assert _error({"controller": {"k_m": 1.5}}).endswith("(got 1.5)")
+
+
+# -- overrides and files -------------------------------------------------------------------
+
+
+def test_dotted_overrides():
+    cfg = config.load(overrides={"controller.k1": [1, 2], "plant.realism.quantize": True})
+    assert cfg.controller.k1 == (1.0, 2.0)
+    assert cfg.controller.build(True, 0).k1 == (1.0, 2.0)
+    assert cfg.plant.realism.quantize is True
+    assert cfg.controller.k2 == ControllerParams().k2  # the rest keeps its defaults
+    assert cfg.plant.realism.build(cfg.plant.calibration).velocity == Realism().velocity
+
+
+def test_a_bad_override_is_named_after_options():
+    with pytest.raises(ConfigError, match=r"^options: 'controller.k1': too few values$"):
+        config.load(overrides={"controller.k1": [1]})
+
+
+def test_set_path_merges_without_touching_its_input():
+    data = {"controller": {"k1": [1, 1], "k2": [2, 2]}}
+    assert config.set_path(data, "controller.k1", [3, 3]) == {
+        "controller": {"k1": [3, 3], "k2": [2, 2]}
+    }
+    assert config.set_path(data, "plant.realism.quantize", True)["plant"] == {
+        "realism": {"quantize": True}
+    }
+    assert data == {"controller": {"k1": [1, 1], "k2": [2, 2]}}
+
+
+def test_a_file_with_overrides_on_top(tmp_path: Path):
+    path = tmp_path / "run.toml"
+    path.write_text("[controller]\nk1 = [5.0, 6.0]\nk2 = [7.0, 8.0]\n")
+    cfg = config.load(path, overrides={"controller.k2": [9, 9]})
+    assert cfg.controller.k1 == (5.0, 6.0) and cfg.controller.k2 == (9.0, 9.0)
+
+
+def test_a_bad_value_in_a_file_names_the_file_and_the_key(tmp_path: Path):
+    path = tmp_path / "bad.toml"
+    path.write_text("[plant.realism]\ninput_delay_samples = 5000\n")
+    with pytest.raises(ConfigError) as caught:
+        config.load(path)
+    message = str(caught.value)
+    assert message.startswith(f"{path}: 'plant.realism.input_delay_samples': ")
+    assert "(got 5000)" in message and "\n" not in message
+
+
+def _read_error(path: Path) -> str:
+    with pytest.raises(ConfigError) as caught:
+        config.read_toml(path)
+    message = str(caught.value)
+    assert "\n" not in message
+    return message
+
+
+def test_read_toml_errors(tmp_path: Path):
+    missing = tmp_path / "missing.toml"
+    assert _read_error(missing) == f"config file {missing} does not exist"
+    assert _read_error(tmp_path) == f"config path {tmp_path} is a folder, not a TOML file"
+    broken = tmp_path / "broken.toml"
+    broken.write_text("[controller\nk1 = 1\n")
+    assert _read_error(broken).startswith(f"config file {broken} is not valid TOML: ")
+    good = tmp_path / "good.toml"
+    good.write_text('[plant]\nkind = "sim"\n')
+    assert config.read_toml(good) == {"plant": {"kind": "sim"}}
+
+
+# -- the simulated plant built from the config ---------------------------------------------
 
 
 @pytest.mark.parametrize(
