@@ -98,9 +98,10 @@ def test_driver_sections_default_to_the_drivers():
 # -- validation: one line naming the key ---------------------------------------------------
 
 
-def _error(data: dict) -> str:
+def _error(call, argument) -> str:
+    """The ConfigError's message of ``call(argument)``, checked to be one line."""
     with pytest.raises(ConfigError) as caught:
-        config.validate(data)
+        call(argument)
     message = str(caught.value)
     assert "\n" not in message
     return message
@@ -137,11 +138,11 @@ def _error(data: dict) -> str:
     ],
 )
 def test_bad_values_are_one_line_naming_the_key(data, message):
-    assert _error(data).startswith(message)
+    assert _error(config.validate, data).startswith(message)
 
 
 def test_the_offending_value_is_shown():
-    assert _error({"controller": {"k_m": 1.5}}).endswith("(got 1.5)")
+    assert _error(config.validate, {"controller": {"k_m": 1.5}}).endswith("(got 1.5)")
 
 
 # -- overrides and files -------------------------------------------------------------------
@@ -189,21 +190,15 @@ def test_a_bad_value_in_a_file_names_the_file_and_the_key(tmp_path: Path):
     assert "(got 5000)" in message and "\n" not in message
 
 
-def _read_error(path: Path) -> str:
-    with pytest.raises(ConfigError) as caught:
-        config.read_toml(path)
-    message = str(caught.value)
-    assert "\n" not in message
-    return message
-
-
 def test_read_toml_errors(tmp_path: Path):
     missing = tmp_path / "missing.toml"
-    assert _read_error(missing) == f"config file {missing} does not exist"
-    assert _read_error(tmp_path) == f"config path {tmp_path} is a folder, not a TOML file"
+    assert _error(config.read_toml, missing) == f"config file {missing} does not exist"
+    assert (
+        _error(config.read_toml, tmp_path) == f"config path {tmp_path} is a folder, not a TOML file"
+    )
     broken = tmp_path / "broken.toml"
     broken.write_text("[controller\nk1 = 1\n")
-    assert _read_error(broken).startswith(f"config file {broken} is not valid TOML: ")
+    assert _error(config.read_toml, broken).startswith(f"config file {broken} is not valid TOML: ")
     good = tmp_path / "good.toml"
     good.write_text('[plant]\nkind = "sim"\n')
     assert config.read_toml(good) == {"plant": {"kind": "sim"}}
