@@ -20,11 +20,16 @@ from drivers.base import Measurement, VoltageLimits
 from drivers.calibration import (
     PITCH_COUNTS_PER_REV,
     PITCH_REST_RAD,
+    VELOCITY_CUTOFF_HZ,
     YAW_COUNTS_PER_REV,
     VelocityFilter,
     rest_on_pitch_stop,
 )
 from heli_service.core.model import HeliParams, rk4_step
+from heli_service.errors import ConfigError
+
+#: where the rates come from: the model's own ("true") or a filtered derivative of the angle
+VelocitySource = Literal["true", "filtered"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,8 +39,8 @@ class Realism:
     quantize: bool = False  #: round angles to encoder counts
     pitch_counts_per_rev: int = PITCH_COUNTS_PER_REV
     yaw_counts_per_rev: int = YAW_COUNTS_PER_REV
-    velocity: Literal["true", "filtered"] = "true"  #: "filtered": derivative of measured angle
-    velocity_cutoff_hz: float = 50.0  #: first-order cut-off of the filtered derivative [Hz]
+    velocity: VelocitySource = "true"  #: "filtered": derivative of measured angle
+    velocity_cutoff_hz: float = VELOCITY_CUTOFF_HZ  #: cut-off of the filtered derivative [Hz]
     noise_std_rad: tuple[float, float] = (0.0, 0.0)  #: white angle noise per axis [rad]
     input_delay_samples: int = 0  #: whole samples between write and effect
     motor_lag_s: float = 0.0  #: first-order motor/amplifier time constant [s]
@@ -46,7 +51,8 @@ class SimPlant:
     """Integrates the helicopter with RK4 under zero-order hold, ``substeps`` per sample.
 
     Time advances by one ``period_s`` on each :meth:`write`; :meth:`read` returns the state at
-    the current time as a sensor would see it.
+    the current time as a sensor would see it. With ``realism.mechanical_stop``, an initial
+    pitch below the stop is a :class:`~heli_service.errors.ConfigError` (the one check of it).
     """
 
     kind = "sim"
@@ -64,9 +70,9 @@ class SimPlant:
         self.params = params
         self.realism = realism or Realism()
         if self.realism.mechanical_stop and x0[0] < PITCH_REST_RAD:
-            raise ValueError(
+            raise ConfigError(
                 f"initial pitch {x0[0]:.3f} rad is below the mechanical stop at "
-                f"{PITCH_REST_RAD:.4f} rad (plant.realism.mechanical_stop)"
+                f"{PITCH_REST_RAD:.4f} rad; change --x0 or plant.realism.mechanical_stop"
             )
         self.state = (float(x0[0]), float(x0[1]), float(x0[2]), float(x0[3]))
         self.period_s = period_s
