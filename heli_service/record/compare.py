@@ -21,7 +21,8 @@ from typing import Any
 import numpy as np
 
 from heli_service.config import Config
-from heli_service.core.metrics import AXES, METRIC_NAMES
+from heli_service.core.metrics import METRIC_NAMES
+from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import PARTIAL_SUFFIX, RUNS_ROOT
 from heli_service.record.readback import RecordedRun, read_runs

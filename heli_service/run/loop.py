@@ -21,7 +21,7 @@ import numpy as np
 from drivers.base import Driver
 from heli_service.config import Config
 from heli_service.core.controller import AdaptiveController, ControlOutput
-from heli_service.core.metrics import AXES
+from heli_service.core.model import AXES
 from heli_service.errors import DriverError, SafetyTrip
 from heli_service.run.plant import open_plant
 from heli_service.run.realtime import Pacer, realtime_thread

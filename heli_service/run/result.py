@@ -17,7 +17,8 @@ import numpy as np
 
 from heli_service import __version__
 from heli_service.config import Config
-from heli_service.core.metrics import AXES, run_metrics
+from heli_service.core.metrics import run_metrics
+from heli_service.core.model import AXES
 from heli_service.run.schema import COLUMN, EventKind, Status, Variant
 
 Scalar = str | int | float | bool
