@@ -17,6 +17,7 @@ import time
 
 import serial
 
+from drivers import protocol
 from drivers.base import (
     RIG_LIMITS,
     SERIAL_BAUDRATE,
@@ -27,22 +28,6 @@ from drivers.base import (
     VoltageLimits,
 )
 from drivers.calibration import VELOCITY_CUTOFF_HZ, EncoderCalibration, VelocityFilter
-from drivers.protocol import (
-    FLAG_ESTOP,
-    FLAG_WATCHDOG,
-    PROTOCOL_VERSION,
-    Configure,
-    ConfigureAck,
-    Estop,
-    Fault,
-    FaultCode,
-    FrameReader,
-    Hello,
-    HelloAck,
-    MeasurementMsg,
-    SetVoltages,
-    encode,
-)
 from heli_service.errors import DriverError, SafetyTrip
 
 
@@ -72,7 +57,7 @@ class SerialDriver:
         self.watchdog_ms = watchdog_ms
         self.stale_s = stale_s
         self._velocity = VelocityFilter(period_s, velocity_cutoff_hz)
-        self._reader = FrameReader()
+        self._reader = protocol.FrameReader()
         self._seq = 0
         self._awaited: int | None = None  #: seq of the latest attempt of this sample
         self._first_seq = 0  #: seq of its first attempt
@@ -109,10 +94,10 @@ class SerialDriver:
 
     def _send(self, msg, *, retry: bool = False) -> None:
         try:
-            self._serial.write(encode(msg))
+            self._serial.write(protocol.encode(msg))
         except (serial.SerialException, OSError) as exc:
             raise DriverError(f"serial device {self.port} vanished ({exc})") from None
-        if isinstance(msg, SetVoltages):
+        if isinstance(msg, protocol.SetVoltages):
             now = time.perf_counter()
             if not retry:  # a new sample: staleness counts from its first attempt
                 self._first_seq = msg.seq
@@ -160,7 +145,7 @@ class SerialDriver:
             for msg in self._receive(deadline):
                 if isinstance(msg, kind):
                     return msg
-                if isinstance(msg, Fault):
+                if isinstance(msg, protocol.Fault):
                     raise DriverError(f"device fault during {what}: {msg.detail}")
         raise DriverError(
             f"no {what} from {self.port} within {timeout_s:g} s (is it a heli DAQ / `heli emulator`?)"
@@ -168,11 +153,11 @@ class SerialDriver:
 
     def _hello(self, timeout_s: float) -> None:
         """Identify the device and check its protocol version (at open: fail early)."""
-        self._send(Hello(self._next_seq()))
-        ack = self._await(HelloAck, timeout_s, "HELLO_ACK")
-        if ack.version != PROTOCOL_VERSION:
+        self._send(protocol.Hello(self._next_seq()))
+        ack = self._await(protocol.HelloAck, timeout_s, "HELLO_ACK")
+        if ack.version != protocol.PROTOCOL_VERSION:
             raise DriverError(
-                f"device {ack.device_id!r} speaks protocol v{ack.version}; this host speaks v{PROTOCOL_VERSION}"
+                f"device {ack.device_id!r} speaks protocol v{ack.version}; this host speaks v{protocol.PROTOCOL_VERSION}"
             )
         self.device_id, self.firmware = ack.device_id, ack.firmware
 
@@ -183,12 +168,12 @@ class SerialDriver:
         the loop may take a while between opening the driver and its first sample.
         """
         rate = round(1.0 / self.period_s)
-        self._send(Configure(self._next_seq(), rate, self.watchdog_ms))
-        conf = self._await(ConfigureAck, timeout_s, "CONFIGURE_ACK")
+        self._send(protocol.Configure(self._next_seq(), rate, self.watchdog_ms))
+        conf = self._await(protocol.ConfigureAck, timeout_s, "CONFIGURE_ACK")
         if conf.watchdog_ms != self.watchdog_ms or conf.rate_hz != rate:
             raise DriverError(f"device refused the configuration (got {conf})")
         self._configured = True
-        self._send(SetVoltages(self._next_seq(), 0.0, 0.0))
+        self._send(protocol.SetVoltages(self._next_seq(), 0.0, 0.0))
 
     # -- Driver interface -------------------------------------------------------------------
     def read(self) -> Measurement:
@@ -205,14 +190,18 @@ class SerialDriver:
         while True:
             retry_at = min(stale_at, self._last_send + self.retry_s)
             for msg in self._receive(retry_at):
-                if isinstance(msg, MeasurementMsg):
+                if isinstance(msg, protocol.MeasurementMsg):
                     if not self._answers_this_sample(msg.seq):
                         self.out_of_sequence += 1  # answers an earlier sample: stale
                         continue
                     return self._measurement(msg)
-                if isinstance(msg, Fault):
+                if isinstance(msg, protocol.Fault):
                     code = msg.code
-                    name = FaultCode(code).name if code in FaultCode._value2member_map_ else code
+                    name = (
+                        protocol.FaultCode(code).name
+                        if code in protocol.FaultCode._value2member_map_
+                        else code
+                    )
                     raise SafetyTrip(f"device fault {name}: {msg.detail}")
             now = time.perf_counter()
             if now >= stale_at:
@@ -222,11 +211,11 @@ class SerialDriver:
                 )
             if now >= retry_at:
                 self.retries += 1
-                self._send(SetVoltages(self._next_seq(), *self._last_voltages), retry=True)
+                self._send(protocol.SetVoltages(self._next_seq(), *self._last_voltages), retry=True)
 
-    def _measurement(self, msg: MeasurementMsg) -> Measurement:
+    def _measurement(self, msg: protocol.MeasurementMsg) -> Measurement:
         self.answer_ages.append(time.perf_counter() - self._sent_at)
-        if msg.flags & (FLAG_WATCHDOG | FLAG_ESTOP):
+        if msg.flags & (protocol.FLAG_WATCHDOG | protocol.FLAG_ESTOP):
             raise SafetyTrip(f"device outputs are held at 0 V (flags 0x{msg.flags:02x})")
         if self._t0_us is None:
             self._t0_us = self._last_us = msg.device_time_us
@@ -244,7 +233,7 @@ class SerialDriver:
     def write(self, v_pitch: float, v_yaw: float) -> tuple[float, float]:
         applied = self.limits.clamp(v_pitch, v_yaw)
         self._safe = False
-        self._send(SetVoltages(self._next_seq(), *applied))
+        self._send(protocol.SetVoltages(self._next_seq(), *applied))
         return applied
 
     def safe(self) -> None:
@@ -253,8 +242,8 @@ class SerialDriver:
             return
         self._safe = True
         try:
-            self._serial.write(encode(SetVoltages(self._next_seq(), 0.0, 0.0)))
-            self._serial.write(encode(Estop(self._next_seq())))
+            self._serial.write(protocol.encode(protocol.SetVoltages(self._next_seq(), 0.0, 0.0)))
+            self._serial.write(protocol.encode(protocol.Estop(self._next_seq())))
             self._serial.flush()
         except (serial.SerialException, OSError, ValueError):
             pass  # the device is gone; its watchdog zeroes the outputs

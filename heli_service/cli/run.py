@@ -35,6 +35,7 @@ from heli_service.cli.common import (
     stop_on_signals,
 )
 from heli_service.errors import ConfigError
+from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
 from heli_service.run.loop import RunControl, run_experiment
 from heli_service.run.result import RunResult, new_run_info
 from heli_service.run.schema import Status
@@ -126,10 +127,12 @@ def run(
     web: Annotated[
         bool, typer.Option("--web", help="With --view: serve the web viewer on 127.0.0.1.")
     ] = False,
-    view_port: Annotated[int, typer.Option(help="With --view --web: HTTP port.")] = 9090,
+    view_port: Annotated[
+        int, typer.Option(help="With --view --web: HTTP port.")
+    ] = DEFAULT_WEB_PORT,
     view_grpc_port: Annotated[
         int, typer.Option(help="With --view: the viewer's gRPC port.")
-    ] = 9876,
+    ] = DEFAULT_GRPC_PORT,
 ) -> None:
     """Run one experiment (the paper's scenario in simulation by default) and print its metrics."""
     extra: dict[str, Any] = {"run.global_ppc": ppc}
