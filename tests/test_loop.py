@@ -111,7 +111,7 @@ def test_saturation_watch_logs_onsets_at_most_once_per_quiet_time():
             (1.2, -30, -24),
         ]
     ):
-        watch.check(step, t, "yaw", v, u)
+        watch.check(step, t, 0.0, 0.0, v, u)  # pitch never saturates
     assert [(e.time_s, e.kind, e.data["axis"], e.data["u"]) for e in log.events] == [
         (0.1, EventKind.SATURATION, "yaw", 24),
         (1.2, EventKind.SATURATION, "yaw", -24),

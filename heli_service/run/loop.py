@@ -111,8 +111,17 @@ class SaturationWatch:
         self._saturated = {axis: False for axis in AXES}
         self._quiet_until = {axis: 0.0 for axis in AXES}
 
-    def check(self, step: int, time_s: float, axis: str, v: float, u: float) -> None:
-        """Take one axis's commanded ``v`` and applied ``u`` [V] of the sample at ``time_s``."""
+    def check(
+        self, step: int, time_s: float, v_pitch: float, u_pitch: float, v_yaw: float, u_yaw: float
+    ) -> None:
+        """Take one sample's commanded ``v`` and applied ``u`` [V] per axis at ``time_s`` [s]."""
+        saturated = self._saturated
+        if v_pitch != u_pitch or saturated["pitch"]:  # cheap when nothing saturates
+            self._axis(step, time_s, "pitch", v_pitch, u_pitch)
+        if v_yaw != u_yaw or saturated["yaw"]:
+            self._axis(step, time_s, "yaw", v_yaw, u_yaw)
+
+    def _axis(self, step: int, time_s: float, axis: str, v: float, u: float) -> None:
         saturated = v != u
         if saturated and not self._saturated[axis] and time_s >= self._quiet_until[axis]:
             self._events.emit(
@@ -265,8 +274,7 @@ class _Run:
             if realtime and lateness + (end - start) > period:
                 self.misses += 1
                 self.supervisor.deadline_missed(t)
-            saturation(k, t, "pitch", out.v_pitch, u[0])
-            saturation(k, t, "yaw", out.v_yaw, u[1])
+            saturation(k, t, out.v_pitch, u[0], out.v_yaw, u[1])
             feeder(done)
             if progress is not None and done % progress_every == 0:
                 progress(done, total)
