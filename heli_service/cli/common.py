@@ -189,7 +189,9 @@ def confirm_hardware(cfg: config_mod.Config, yes: bool) -> None:
     """Real hardware is energised only with --yes or an interactive yes."""
     if not cfg.plant.kind.hardware or yes:
         return
-    where = cfg.plant.serial.port if cfg.plant.kind == "serial" else cfg.plant.quanser.card_type
+    where = (
+        cfg.plant.serial.port if cfg.plant.kind is PlantKind.SERIAL else cfg.plant.quanser.card_type
+    )
     if sys.stdin.isatty():
         if typer.confirm(f"Energise the {cfg.plant.kind} rig ({where}) now?", default=False):
             return

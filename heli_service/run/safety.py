@@ -20,7 +20,7 @@ def check_start(cfg: Config) -> None:
     """
     pitch, yaw = cfg.run.x0[0], cfg.run.x0[1]
     s = cfg.safety
-    if cfg.plant.kind != "sim":
+    if cfg.plant.kind.hardware:
         pitch = yaw = 0.0
     if abs(pitch) > s.pitch_limit_rad:
         raise ConfigError(
