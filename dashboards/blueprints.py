@@ -1,8 +1,10 @@
-"""Dashboards for the Rerun viewer.
+"""Dashboards for the Rerun viewer, built from the entity contract (``record/contract.py``).
 
-``single_run`` mirrors the seed's Figure 3, panels (a)-(d) (tracking, errors with their
-funnel, v, U(v)), plus the NN weight norm, the adaptive estimates Ξ̂, Ψ, loop timing and the
-event log. ``comparison`` overlays several runs recorded under ``/runs/<label>/`` per panel.
+``single_run`` has one panel per recorded entity, in the contract's order: the seed's Figure 3
+panels (a)-(d) (tracking, errors with their funnel, v, U(v)), then the NN weight norm, the
+adaptive estimates Ξ̂, Ψ, the rates and loop timing, and the event log. ``comparison``
+overlays several runs recorded under ``/runs/<label>/`` per panel (the entities marked
+``compared``).
 """
 
 from __future__ import annotations
@@ -11,51 +13,57 @@ from collections.abc import Sequence
 
 import rerun.blueprint as rrb
 
-from heli_service.record.contract import PANELS
+from heli_service.record.contract import (
+    ENTITY_TABLE,
+    EVENTS_ENTITY,
+    EVENTS_PANEL,
+    RUNS_ROOT,
+    Entity,
+    entity_path,
+    run_root,
+)
 
 
-def _axis(y_range: tuple[float, float] | None) -> rrb.ScalarAxis | None:
-    return rrb.ScalarAxis(range=y_range) if y_range else None
+def _axis(entity: Entity) -> rrb.ScalarAxis | None:
+    return rrb.ScalarAxis(range=entity.y_range) if entity.y_range else None
+
+
+def _layout(views: list[rrb.TimeSeriesView], events: rrb.TextLogView) -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Vertical(rrb.Grid(*views, grid_columns=2), events, row_shares=[5, 1]),
+        rrb.TimePanel(state="collapsed"),
+        collapse_panels=True,
+    )
 
 
 def single_run(prefix: str = "") -> rrb.Blueprint:
     """The dashboard of one run whose entities live under ``prefix`` ("" for a plain run)."""
-    root = f"/{prefix.strip('/')}" if prefix.strip("/") else ""
     views = [
-        rrb.TimeSeriesView(name=title, origin=f"{root}/{path}", axis_y=_axis(y_range))
-        for title, path, y_range in PANELS
+        rrb.TimeSeriesView(
+            name=entity.panel, origin=entity_path(prefix, entity.path), axis_y=_axis(entity)
+        )
+        for entity in ENTITY_TABLE
     ]
-    return rrb.Blueprint(
-        rrb.Vertical(
-            rrb.Grid(*views, grid_columns=2),
-            rrb.TextLogView(name="events", origin=f"{root}/events"),
-            row_shares=[5, 1],
-        ),
-        rrb.TimePanel(state="collapsed"),
-        collapse_panels=True,
-    )
+    events = rrb.TextLogView(name=EVENTS_PANEL, origin=entity_path(prefix, EVENTS_ENTITY))
+    return _layout(views, events)
 
 
 def comparison(labels: Sequence[str]) -> rrb.Blueprint:
     """One panel per quantity with every run in ``labels`` (under ``/runs/<label>``) overlaid."""
+    origin = entity_path("", RUNS_ROOT)
     views = [
         rrb.TimeSeriesView(
-            name=title,
-            origin="/runs",
-            contents=[f"/runs/{label}/{path}" for label in labels],
-            axis_y=_axis(y_range),
+            name=entity.panel,
+            origin=origin,
+            contents=[entity_path(run_root(label), entity.path) for label in labels],
+            axis_y=_axis(entity),
         )
-        for title, path, y_range in PANELS
-        if path != "timing"
+        for entity in ENTITY_TABLE
+        if entity.compared
     ]
-    return rrb.Blueprint(
-        rrb.Vertical(
-            rrb.Grid(*views, grid_columns=2),
-            rrb.TextLogView(
-                name="events", origin="/runs", contents=[f"/runs/{lb}/events" for lb in labels]
-            ),
-            row_shares=[5, 1],
-        ),
-        rrb.TimePanel(state="collapsed"),
-        collapse_panels=True,
+    events = rrb.TextLogView(
+        name=EVENTS_PANEL,
+        origin=origin,
+        contents=[entity_path(run_root(label), EVENTS_ENTITY) for label in labels],
     )
+    return _layout(views, events)

@@ -114,7 +114,7 @@ def test_infinite_bound_at_the_funnel_start_is_a_gap_not_a_number(recorded):
 
 
 def test_entity_table_covers_every_signal():
-    covered = {c for columns, _, _ in ENTITIES.values() for c in columns} | {"step", "time_s"}
+    covered = {c for entity in ENTITIES.values() for c in entity.columns} | {"step", "time_s"}
     assert covered == set(COLUMN)
 
 

@@ -25,7 +25,7 @@ from PIL import Image
 
 from heli_service.errors import HeliError
 from heli_service.record import viewer
-from heli_service.record.contract import ENTITIES
+from heli_service.record.contract import PITCH_COLOR, YAW_COLOR
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
@@ -41,8 +41,8 @@ CHROMIUM_ARGS = [
 VIEWPORT = {"width": 1600, "height": 1000}
 SCREENSHOT_COPY = Path("/tmp/heli_view_screenshot.png")
 
-#: The pitch and yaw series colours of the recording (RGB), taken from ENTITIES.
-PITCH_RGB, YAW_RGB = (tuple(ENTITIES["state/rates"][2][i].to_bytes(4, "big")[:3]) for i in (0, 1))
+#: The pitch and yaw series colours of the recording (RGB), taken from the contract.
+PITCH_RGB, YAW_RGB = (tuple(color.to_bytes(4, "big")[:3]) for color in (PITCH_COLOR, YAW_COLOR))
 assert (PITCH_RGB, YAW_RGB) == ((0x1F, 0x77, 0xB4), (0xD6, 0x27, 0x28))
 #: A pixel "is" a series colour within this Euclidean RGB distance (anti-aliased line cores).
 COLOUR_TOLERANCE = 40

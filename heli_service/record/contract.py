@@ -1,55 +1,140 @@
-"""The entity contract of a recording (DESIGN §6): the one source the writer, the reader and
-the dashboards use for entity paths, series, panels and the root of compared runs."""
+"""The entity contract of a recording (DESIGN §6): the one source the writer, the reader, the
+comparison and the dashboards use for entity paths, series, colours, panels, the events
+entity, the property names and the root of compared runs.
+
+Each recorded entity is one :class:`Entity` in :data:`ENTITY_TABLE`: where it lives, which
+signal columns of :mod:`heli_service.run.schema` it carries, how its series are named and
+coloured, and the dashboard panel that shows it. Everything else here is derived from it.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Mapping
+from dataclasses import dataclass
 
 from heli_service.run.schema import EventKind
 
 APPLICATION_ID = "heli_2dof"
 
-
 PARTIAL_SUFFIX = ".partial"
 
+#: The timelines every entity is logged on: the sample's own clock (a duration) and its index.
+TIME_TIMELINE = "time"
+STEP_TIMELINE = "step"
 
-#: Entity → (signal columns, series names, colours). ``bound_*`` columns expand to ±I(ω).
-ENTITIES: Mapping[str, tuple[tuple[str, ...], tuple[str, ...], tuple[int, ...]]] = {
-    "tracking/pitch": (("pitch", "pitch_ref"), ("θ", "θ_d"), (0x1F77B4FF, 0x222222FF)),
-    "tracking/yaw": (("yaw", "yaw_ref"), ("φ", "φ_d"), (0xD62728FF, 0x222222FF)),
-    "error/pitch": (
+#: Series colours (RGBA): pitch-like, yaw-like, a reference and a funnel bound.
+PITCH_COLOR = 0x1F77B4FF
+YAW_COLOR = 0xD62728FF
+REFERENCE_COLOR = 0x222222FF
+BOUND_COLOR = 0x888888FF
+
+
+@dataclass(frozen=True, slots=True)
+class Entity:
+    """One recorded entity and the panel that shows it.
+
+    ``columns`` are signal names; with ``funnel`` the second one is a funnel half-width,
+    recorded as the pair +I, −I (so ``series`` has one name more than ``columns``).
+    """
+
+    path: str  #: sub-path under a run: ``/<path>``, or ``/runs/<label>/<path>`` in a comparison
+    columns: tuple[str, ...]
+    series: tuple[str, ...]  #: series names, one per recorded column
+    colors: tuple[int, ...]  #: RGBA, one per recorded column
+    panel: str  #: the dashboard panel's title
+    y_range: tuple[float, float] | None = None  #: the panel's y range (None: automatic)
+    funnel: bool = False
+    compared: bool = True  #: has a panel in the comparison dashboard
+
+
+ENTITY_TABLE: tuple[Entity, ...] = (
+    Entity(
+        "tracking/pitch",
+        ("pitch", "pitch_ref"),
+        ("θ", "θ_d"),
+        (PITCH_COLOR, REFERENCE_COLOR),
+        "(a) pitch θ vs θ_d [rad]",
+    ),
+    Entity(
+        "tracking/yaw",
+        ("yaw", "yaw_ref"),
+        ("φ", "φ_d"),
+        (YAW_COLOR, REFERENCE_COLOR),
+        "(a) yaw φ vs φ_d [rad]",
+    ),
+    Entity(
+        "error/pitch",
         ("e_pitch", "bound_pitch"),
         ("e_θ", "+I", "−I"),
-        (0x1F77B4FF, 0x888888FF, 0x888888FF),
+        (PITCH_COLOR, BOUND_COLOR, BOUND_COLOR),
+        "(b) pitch error e_θ, ±I(ω) [rad]",
+        (-0.3, 0.3),
+        funnel=True,
     ),
-    "error/yaw": (
+    Entity(
+        "error/yaw",
         ("e_yaw", "bound_yaw"),
         ("e_φ", "+I", "−I"),
-        (0xD62728FF, 0x888888FF, 0x888888FF),
+        (YAW_COLOR, BOUND_COLOR, BOUND_COLOR),
+        "(b) yaw error e_φ, ±I(ω) [rad]",
+        (-0.3, 0.3),
+        funnel=True,
     ),
-    "state/rates": (
+    Entity(
+        "control/v",
+        ("v_pitch", "v_yaw"),
+        ("v_p", "v_y"),
+        (PITCH_COLOR, YAW_COLOR),
+        "(c) control v [V] (zoomed to ±3·24 V)",
+        (-72.0, 72.0),
+    ),
+    Entity(
+        "control/u",
+        ("u_pitch", "u_yaw"),
+        ("U_p", "U_y"),
+        (PITCH_COLOR, YAW_COLOR),
+        "(d) applied U(v) [V]",
+        (-26.0, 26.0),
+    ),
+    Entity("nn/weight_norm", ("weight_norm",), ("‖Ŵ‖_F",), (0x2CA02CFF,), "NN weight norm ‖Ŵ‖_F"),
+    Entity(
+        "adaptive/xi_hat",
+        ("xi_hat_pitch", "xi_hat_yaw"),
+        ("Ξ̂_p", "Ξ̂_y"),
+        (PITCH_COLOR, YAW_COLOR),
+        "adaptive Ξ̂",
+    ),
+    Entity(
+        "ppc/psi",
+        ("psi_pitch", "psi_yaw"),
+        ("Ψ_p", "Ψ_y"),
+        (PITCH_COLOR, YAW_COLOR),
+        "Ψ (|Ψ| < 1 inside the funnel)",
+        (-1.05, 1.05),
+    ),
+    Entity(  # extends DESIGN §6: the rates the controller saw
+        "state/rates",
         ("pitch_rate", "yaw_rate"),
         ("θ̇", "φ̇"),
-        (0x1F77B4FF, 0xD62728FF),
-    ),  # extends the contract: the rates the controller saw
-    "control/v": (("v_pitch", "v_yaw"), ("v_p", "v_y"), (0x1F77B4FF, 0xD62728FF)),
-    "control/u": (("u_pitch", "u_yaw"), ("U_p", "U_y"), (0x1F77B4FF, 0xD62728FF)),
-    "nn/weight_norm": (("weight_norm",), ("‖Ŵ‖_F",), (0x2CA02CFF,)),
-    "adaptive/xi_hat": (("xi_hat_pitch", "xi_hat_yaw"), ("Ξ̂_p", "Ξ̂_y"), (0x1F77B4FF, 0xD62728FF)),
-    "ppc/psi": (("psi_pitch", "psi_yaw"), ("Ψ_p", "Ψ_y"), (0x1F77B4FF, 0xD62728FF)),
-    "timing": (
+        (PITCH_COLOR, YAW_COLOR),
+        "rates θ̇, φ̇ [rad/s]",
+    ),
+    Entity(
+        "timing",
         ("period_s", "compute_s", "lateness_s"),
         ("period", "compute", "lateness"),
         (0x9467BDFF, 0x8C564BFF, 0xE377C2FF),
+        "loop timing [s]",
+        compared=False,  # each run's own machine noise, not a property of the controller
     ),
-}
+)
 
-
-#: Entities whose second column is a funnel half-width, recorded as the pair +I, −I.
-FUNNEL_ENTITIES = frozenset({"error/pitch", "error/yaw"})
+#: Sub-path → entity, in panel order.
+ENTITIES: Mapping[str, Entity] = {entity.path: entity for entity in ENTITY_TABLE}
 
 
 EVENTS_ENTITY = "events"
+EVENTS_PANEL = "events"
 
 
 #: Log level of an event in the viewer (INFO for the kinds not named).
@@ -61,13 +146,27 @@ EVENT_LEVELS: Mapping[EventKind, str] = {
 }
 
 
-def entity_path(root: str, name: str) -> str:
-    """``/<root>/<name>``, or ``/<name>`` for a plain run (root "")."""
-    return f"/{root}/{name}" if root else f"/{name}"
-
+#: A comparison recording holds run ``<label>`` under ``/<RUNS_ROOT>/<label>/``.
+RUNS_ROOT = "runs"
 
 #: Per-run colours in a comparison: run i's pitch-like and yaw-like series (run 0 = defaults).
-RUN_PALETTES = ((0x1F77B4FF, 0xD62728FF), (0xFF7F0EFF, 0x9467BDFF), (0x2CA02CFF, 0x8C564BFF))
+RUN_PALETTES = ((PITCH_COLOR, YAW_COLOR), (0xFF7F0EFF, 0x9467BDFF), (0x2CA02CFF, 0x8C564BFF))
+
+#: Recording properties: a run's identity and config, its outcome, a comparison's run order.
+HELI_PROPERTIES = "heli"
+RESULT_PROPERTIES = "result"
+COMPARISON_PROPERTIES = "comparison"
+
+
+def run_root(label: str) -> str:
+    """The root of run ``label`` inside a comparison recording: ``runs/<label>``."""
+    return f"{RUNS_ROOT}/{label}"
+
+
+def entity_path(root: str, name: str) -> str:
+    """``/<root>/<name>``, or ``/<name>`` for a plain run (root "")."""
+    root = root.strip("/")
+    return f"/{root}/{name}" if root else f"/{name}"
 
 
 def property_name(root: str, name: str) -> str:
@@ -75,22 +174,10 @@ def property_name(root: str, name: str) -> str:
 
     Rerun escapes '/' inside a property name, so the parts are joined with '.'.
     """
+    root = root.strip("/")
     return f"{root.replace('/', '.')}.{name}" if root else name
 
 
-RUNS_ROOT = "runs"
-
-
-#: Panel title → (sub-path under a run, y range or None for automatic).
-PANELS: tuple[tuple[str, str, tuple[float, float] | None], ...] = (
-    ("(a) pitch θ vs θ_d [rad]", "tracking/pitch", None),
-    ("(a) yaw φ vs φ_d [rad]", "tracking/yaw", None),
-    ("(b) pitch error e_θ, ±I(ω) [rad]", "error/pitch", (-0.3, 0.3)),
-    ("(b) yaw error e_φ, ±I(ω) [rad]", "error/yaw", (-0.3, 0.3)),
-    ("(c) control v [V] (zoomed to ±3·24 V)", "control/v", (-72.0, 72.0)),
-    ("(d) applied U(v) [V]", "control/u", (-26.0, 26.0)),
-    ("NN weight norm ‖Ŵ‖_F", "nn/weight_norm", None),
-    ("adaptive Ξ̂", "adaptive/xi_hat", None),
-    ("Ψ (|Ψ| < 1 inside the funnel)", "ppc/psi", (-1.05, 1.05)),
-    ("loop timing [s]", "timing", None),
-)
+def property_path(root: str, name: str) -> str:
+    """The entity a property ``name`` (of the run under ``root``) is stored at when read back."""
+    return f"/__properties/{property_name(root, name)}"

@@ -19,7 +19,6 @@ from heli_service.errors import RecordingError
 from heli_service.record.contract import (
     ENTITIES,
     EVENTS_ENTITY,
-    FUNNEL_ENTITIES,
     RUNS_ROOT,
     property_name,
 )
@@ -181,8 +180,8 @@ def _assemble(path: Path, per_entity: dict) -> np.ndarray:
         ok = (index < len(steps)) & (steps[np.minimum(index, len(steps) - 1)] == step)
         index, values, time_s = index[ok], values[ok], time_s[ok]
         rows[index, COLUMN["time_s"]] = time_s
-        columns = ENTITIES[name][0]
-        if name in FUNNEL_ENTITIES:  # e, +I, −I: NaN bound means ∞ (funnel start)
+        columns = ENTITIES[name].columns
+        if ENTITIES[name].funnel:  # e, +I, −I: NaN bound means ∞ (funnel start)
             rows[index, COLUMN[columns[0]]] = values[:, 0]
             rows[index, COLUMN[columns[1]]] = np.where(np.isnan(values[:, 1]), np.inf, values[:, 1])
         else:

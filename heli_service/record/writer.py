@@ -27,9 +27,15 @@ from heli_service.record.contract import (
     ENTITIES,
     EVENT_LEVELS,
     EVENTS_ENTITY,
-    FUNNEL_ENTITIES,
+    HELI_PROPERTIES,
     PARTIAL_SUFFIX,
+    PITCH_COLOR,
+    RESULT_PROPERTIES,
     RUN_PALETTES,
+    STEP_TIMELINE,
+    TIME_TIMELINE,
+    YAW_COLOR,
+    Entity,
     entity_path,
     property_name,
 )
@@ -40,11 +46,10 @@ if TYPE_CHECKING:  # the process module imports this one
     from heli_service.record.process import RecorderProcess
 
 
-def entity_block(entity: str, rows: np.ndarray) -> np.ndarray:
+def entity_block(entity: Entity, rows: np.ndarray) -> np.ndarray:
     """The (n, k) block of one entity's series from loop rows (∞ bounds become NaN gaps)."""
-    columns, names, _ = ENTITIES[entity]
-    block = rows[:, [COLUMN[c] for c in columns]]
-    if entity in FUNNEL_ENTITIES:  # e, +I, −I
+    block = rows[:, [COLUMN[c] for c in entity.columns]]
+    if entity.funnel:  # e, +I, −I
         bound = np.where(np.isfinite(block[:, 1]), block[:, 1], np.nan)
         block = np.column_stack((block[:, 0], bound, -bound))
     return block
@@ -83,12 +88,12 @@ def check_writable(path: Path) -> None:
 def send_styles(rec: rr.RecordingStream, root: str = "", label: str = "", index: int = 0) -> None:
     """Name and colour every series once (static); in a comparison, names carry the label."""
     pitch_color, yaw_color = RUN_PALETTES[index % len(RUN_PALETTES)]
-    recolor = {0x1F77B4FF: pitch_color, 0xD62728FF: yaw_color}
-    for entity, (_, names, colors) in ENTITIES.items():
-        shown = [f"{n} ({label})" for n in names] if label else list(names)
-        palette = [recolor.get(c, c) for c in colors]
+    recolor = {PITCH_COLOR: pitch_color, YAW_COLOR: yaw_color}
+    for entity in ENTITIES.values():
+        shown = [f"{n} ({label})" for n in entity.series] if label else list(entity.series)
+        palette = [recolor.get(c, c) for c in entity.colors]
         rec.log(
-            entity_path(root, entity),
+            entity_path(root, entity.path),
             rr.SeriesLines(names=shown, colors=np.array(palette, dtype=np.uint32)),
             static=True,
         )
@@ -100,13 +105,13 @@ def send_rows(rec: rr.RecordingStream, rows: np.ndarray, root: str = "") -> None
     if n == 0:
         return
     indexes = [
-        rr.TimeColumn("time", duration=rows[:, COLUMN["time_s"]]),
-        rr.TimeColumn("step", sequence=rows[:, COLUMN["step"]].astype(np.int64)),
+        rr.TimeColumn(TIME_TIMELINE, duration=rows[:, COLUMN["time_s"]]),
+        rr.TimeColumn(STEP_TIMELINE, sequence=rows[:, COLUMN["step"]].astype(np.int64)),
     ]
-    for entity in ENTITIES:
+    for entity in ENTITIES.values():
         block = entity_block(entity, rows)
         rec.send_columns(
-            entity_path(root, entity),
+            entity_path(root, entity.path),
             indexes=indexes,
             columns=rr.Scalars.columns(scalars=block.reshape(-1)).partition([block.shape[1]] * n),
         )
@@ -114,8 +119,8 @@ def send_rows(rec: rr.RecordingStream, rows: np.ndarray, root: str = "") -> None
 
 def send_event(rec: rr.RecordingStream, event: Event, root: str = "") -> None:
     """One line of the event log at the event's own time; kind and data ride along typed."""
-    rec.set_time("time", duration=event.time_s)
-    rec.set_time("step", sequence=event.step)
+    rec.set_time(TIME_TIMELINE, duration=event.time_s)
+    rec.set_time(STEP_TIMELINE, sequence=event.step)
     rec.log(
         entity_path(root, EVENTS_ENTITY),
         rr.TextLog(event.message, level=EVENT_LEVELS.get(event.kind, "INFO")),
@@ -251,7 +256,7 @@ class StreamWriter:
 
         self.rec = open_stream(self.run_id, self.partial, single_run(), sinks)
         self.rec.send_recording_name(self.run_id)
-        send_properties(self.rec, "heli", props)
+        send_properties(self.rec, HELI_PROPERTIES, props)
         send_styles(self.rec)
 
     def handle(self, kind: str, item) -> None:
@@ -273,7 +278,7 @@ class StreamWriter:
         assert self.rec is not None
         try:
             if props is not None:
-                send_properties(self.rec, "result", props)
+                send_properties(self.rec, RESULT_PROPERTIES, props)
         finally:
             close_stream(self.rec)
         return self.error
