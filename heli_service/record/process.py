@@ -1,7 +1,10 @@
 """The recorder process: ``python -m heli_service.record.process``, fed over its stdin.
 
 In real time the recording is written here, off the control path (see
-:class:`~heli_service.record.writer.Recorder`)."""
+:class:`~heli_service.record.writer.Recorder`): :class:`RecorderProcess` is the control
+process's end, and takes rows, events and the final properties as a
+:class:`~heli_service.record.writer.StreamWriter` does; the process's own end hands them to one.
+"""
 
 from __future__ import annotations
 
@@ -15,15 +18,19 @@ import numpy as np
 
 from heli_service.errors import RecordingError
 from heli_service.record.writer import StreamWriter
-from heli_service.run.result import Event
+from heli_service.run.result import Event, json_safe
 
 RECORDER_NICE = 10  #: niceness the recorder process adds to its own
+
+#: Frame kinds on the pipe: a block of rows, an event, the final properties (then close).
+ROWS, EVENT, CLOSE = b"R", b"E", b"C"
 
 
 class RecorderProcess:
     """``python -m heli_service.record.process`` fed over its stdin by a thread of ours.
 
-    Frames are one kind byte (R rows, E event, C close) and a 4-byte little-endian length.
+    Frames are one kind byte (:data:`ROWS`, :data:`EVENT`, :data:`CLOSE`), a 4-byte
+    little-endian length and the payload.
     The feeder thread only waits on a queue and writes to a pipe (both release the GIL).
     """
 
@@ -55,7 +62,15 @@ class RecorderProcess:
         self._feeder = threading.Thread(target=self._feed, name="heli-recorder-feed", daemon=True)
         self._feeder.start()
 
-    def send(self, kind: bytes, payload: bytes) -> None:
+    def rows(self, rows: np.ndarray) -> None:
+        """Hand a block of rows to the process."""
+        self._send(ROWS, rows.tobytes())
+
+    def event(self, event: Event) -> None:
+        """Hand one event to the process."""
+        self._send(EVENT, json.dumps(json_safe(event.to_json())).encode())
+
+    def _send(self, kind: bytes, payload: bytes) -> None:
         self._queue.put(kind + len(payload).to_bytes(4, "little") + payload)
 
     def _feed(self) -> None:
@@ -72,7 +87,8 @@ class RecorderProcess:
                 break
 
     def finish(self, props: dict) -> str | None:
-        self.send(b"C", json.dumps(props).encode())
+        """Send the final properties, close the pipe and wait for the file to be closed."""
+        self._send(CLOSE, json.dumps(props).encode())
         self._queue.put(None)
         self._feeder.join(60.0)
         try:
@@ -119,10 +135,10 @@ def _serve_stdin(args: dict) -> int:
             return 3
         payload = stdin.read(int.from_bytes(head[1:], "little"))
         kind = head[:1]
-        if kind == b"R":
-            writer.handle("rows", np.frombuffer(payload).reshape(-1, WIDTH))
-        elif kind == b"E":
-            writer.handle("event", Event.from_json(json.loads(payload)))
+        if kind == ROWS:
+            writer.rows(np.frombuffer(payload).reshape(-1, WIDTH))
+        elif kind == EVENT:
+            writer.event(Event.from_json(json.loads(payload)))
         else:
             return 0 if writer.finish(json.loads(payload)) is None else 1
 

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import rerun as rr
@@ -55,33 +55,30 @@ def entity_block(entity: Entity, rows: np.ndarray) -> np.ndarray:
     return block
 
 
-def check_writable(path: Path) -> None:
-    """Fail early, with one clear line, if ``path`` cannot become a recording.
+def check_writable(path: Path, option: str = "--record") -> None:
+    """Fail early, with one clear line naming ``option``, if ``path`` cannot be written.
 
     Probes by creating (and removing) the ``.partial`` file: permission bits alone do not tell
     (root ignores them, a read-only mount does not show in them).
     """
     folder = path.parent
+    pick = f"pick another {option} path"
     if not folder.exists():
-        raise RecordingError(
-            f"recording folder {folder} does not exist; create it or pick another --record path"
-        )
+        raise RecordingError(f"folder {folder} does not exist; create it or {pick}")
     if not folder.is_dir():
-        raise RecordingError(f"{folder} is not a folder; pick another --record path")
+        raise RecordingError(f"{folder} is not a folder; {pick}")
     if path.exists():
-        raise RecordingError(f"{path} already exists; pick another --record path or remove it")
+        raise RecordingError(f"{path} already exists; {pick} or remove it")
     probe = path.with_name(path.name + PARTIAL_SUFFIX)
     try:
         with probe.open("xb"):
             pass
     except FileExistsError:
         raise RecordingError(
-            f"{probe} exists (an interrupted recording?); remove it or pick another --record path"
+            f"{probe} exists (an interrupted recording?); remove it or {pick}"
         ) from None
     except OSError as exc:
-        raise RecordingError(
-            f"recording folder {folder} is not writable ({exc.strerror}); pick another --record path"
-        ) from None
+        raise RecordingError(f"folder {folder} is not writable ({exc.strerror}); {pick}") from None
     probe.unlink()
 
 
@@ -171,12 +168,13 @@ def close_stream(rec: rr.RecordingStream) -> None:
 class Recorder:
     """A loop tap writing one run to one ``.rrd``, with the single-run dashboard embedded.
 
-    ``background=False`` sends each block inline (for runs as fast as possible). ``background=True``
-    hands blocks to a recorder *process* (``python -m heli_service.record.process``, fed over a pipe): a
-    thread in the control process would hold the GIL for ~0.1 ms per ``send_columns`` call
-    and delay the loop (p99 lateness 0.3 ms measured, against 0.07 ms without recording).
-    The process also outlives a crash of the control process long enough to flush what it
-    has, leaving a readable ``.partial`` file.
+    ``background=False`` sends each block inline through a :class:`StreamWriter` (for runs as
+    fast as possible). ``background=True`` hands blocks to a recorder *process*
+    (:class:`~heli_service.record.process.RecorderProcess`, fed over a pipe): a thread in the
+    control process would hold the GIL for ~0.1 ms per ``send_columns`` call and delay the loop
+    (p99 lateness 0.3 ms measured, against 0.07 ms without recording). The process also
+    outlives a crash of the control process long enough to flush what it has, leaving a
+    readable ``.partial`` file. Both take rows, events and the final properties alike.
     """
 
     def __init__(
@@ -193,45 +191,35 @@ class Recorder:
         self.flush_interval_s = flush_interval_s
         self.stream_urls = tuple(stream_urls)
         self.background = background
-        self._writer: StreamWriter | None = None
-        self._process: RecorderProcess | None = None
+        self._sink: StreamWriter | RecorderProcess | None = None
 
     # -- Tap interface ----------------------------------------------------------------------
-    def on_start(self, run) -> None:
-        props = run_properties(run)
-        if not self.background:
-            self._writer = StreamWriter(
-                run.run_id, self.partial, self.stream_urls, self.flush_interval_s
-            )
-            self._writer.start(props)
-            return
-        from heli_service.record.process import RecorderProcess
+    def on_start(self, run: RunInfo) -> None:
+        """Open the file (inline or in the recorder process) with the run's properties."""
+        spec = (run.run_id, self.partial, self.stream_urls, self.flush_interval_s)
+        if self.background:
+            from heli_service.record.process import RecorderProcess
 
-        self._process = RecorderProcess(
-            run.run_id, self.partial, self.stream_urls, self.flush_interval_s, props
-        )
+            self._sink = RecorderProcess(*spec, run_properties(run))
+        else:
+            self._sink = StreamWriter(*spec)
+            self._sink.start(run_properties(run))
 
     def on_block(self, rows: np.ndarray) -> None:
-        if self._writer is not None:
-            self._writer.handle("rows", rows)
-        elif self._process is not None:
-            self._process.send(b"R", rows.tobytes())
+        """Record a block of loop rows."""
+        if self._sink is not None:
+            self._sink.rows(rows)
 
-    def on_event(self, event) -> None:
-        if self._writer is not None:
-            self._writer.handle("event", event)
-        elif self._process is not None:
-            self._process.send(b"E", json.dumps(json_safe(event.to_json())).encode())
+    def on_event(self, event: Event) -> None:
+        """Record one event."""
+        if self._sink is not None:
+            self._sink.event(event)
 
-    def close(self, result) -> None:
+    def close(self, result: RunResult) -> None:
         """Store the outcome, close the file whole and rename it."""
-        props = result_properties(result)
-        if self._writer is not None:
-            error = self._writer.finish(props)
-        elif self._process is not None:
-            error = self._process.finish(props)
-        else:
+        if self._sink is None:
             return
+        error = self._sink.finish(result_properties(result))
         if error:
             raise RecordingError(f"recording {self.partial} failed: {error}")
         self.partial.replace(self.path)
@@ -241,32 +229,40 @@ class Recorder:
 class StreamWriter:
     """Owns the recording stream; used inline or inside the recorder process."""
 
-    def __init__(self, run_id: str, partial: Path, stream_urls, flush_interval_s: float):
+    def __init__(
+        self, run_id: str, partial: Path, stream_urls: Sequence[str], flush_interval_s: float
+    ) -> None:
         self.run_id = run_id
         self.partial = partial
-        self.stream_urls = stream_urls
+        self.stream_urls = tuple(stream_urls)
         self.flush_interval_s = flush_interval_s
         self.error: str | None = None
         self._last_flush = time.monotonic()
         self.rec: rr.RecordingStream | None = None
 
     def start(self, props: dict) -> None:
-        sinks = tuple(rr.GrpcSink(url) for url in self.stream_urls)
+        """Open the file (and any live sinks) with the dashboard, name and ``heli`` properties."""
         from dashboards import single_run
 
+        sinks = tuple(rr.GrpcSink(url) for url in self.stream_urls)
         self.rec = open_stream(self.run_id, self.partial, single_run(), sinks)
         self.rec.send_recording_name(self.run_id)
         send_properties(self.rec, HELI_PROPERTIES, props)
         send_styles(self.rec)
 
-    def handle(self, kind: str, item) -> None:
+    def rows(self, rows: np.ndarray) -> None:
+        """Send a block of rows (a failure is kept and reported by :meth:`finish`)."""
+        self._guarded(send_rows, rows)
+
+    def event(self, event: Event) -> None:
+        """Send one event (a failure is kept and reported by :meth:`finish`)."""
+        self._guarded(send_event, event)
+
+    def _guarded(self, send: Callable[[rr.RecordingStream, Any], None], item: Any) -> None:
         rec = self.rec
         assert rec is not None
         try:
-            if kind == "rows":
-                send_rows(rec, item)
-            else:
-                send_event(rec, item)
+            send(rec, item)
             if time.monotonic() - self._last_flush >= self.flush_interval_s:
                 rec.flush(timeout_sec=10.0)
                 self._last_flush = time.monotonic()
