@@ -14,7 +14,6 @@ import time
 from pathlib import Path
 
 from heli_service import config
-from heli_service.record.compare import from_recording
 from heli_service.record.readback import read_run
 from heli_service.record.writer import Recorder
 from heli_service.run.loop import run_experiment
@@ -33,15 +32,13 @@ def main() -> None:
             t0 = time.perf_counter()
             run = read_run(path)
             t1 = time.perf_counter()
-            view = from_recording(run)
+            metrics = run.metrics  # recomputed from the samples read back
             t2 = time.perf_counter()
             read_s.append(t1 - t0)
             metrics_s.append(t2 - t1)
             total_s.append(t2 - t0)
         # the numbers read back are the loop's own (time is stored in whole nanoseconds)
-        assert math.isclose(
-            view.metrics["pitch"]["iae"], result.metrics["pitch"]["iae"], rel_tol=1e-9
-        )
+        assert math.isclose(metrics["pitch"]["iae"], result.metrics["pitch"]["iae"], rel_tol=1e-9)
     print(
         f"read back a 20 s recording ({len(run.samples)} samples, {size_mb:.1f} MB), {args.reps} reps"
     )

@@ -80,7 +80,7 @@ def test_properties_hold_config_seed_version_and_plant(recorded):
     assert run.properties["plant_kind"] == "sim"
     assert run.properties["version"] == __version__
     assert run.properties["seed"] == 0
-    assert config.validate(run.config_data) == result.info.config
+    assert run.config == result.info.config
     assert run.result["status"] == "completed"
     assert json.loads(run.result["metrics_json"])["pitch"]["violations"] == 0
 

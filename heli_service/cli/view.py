@@ -1,8 +1,8 @@
 """``heli view``, ``compare``, ``report``: recordings opened in the viewer, compared, reported.
 
-The command body only; ``heli_service.cli.app`` registers it with ``app.command("view")(view)``.
-Errors are :class:`HeliError` (one line, exit 2, printed by ``cli.main``); a web server that
-dies while serving is reported here as one ``error:`` line with exit code 1.
+The command bodies only; :mod:`heli_service.cli.app` registers them. Errors are
+:class:`HeliError` (one line, exit 2, printed by :func:`heli_service.cli.app.main`); a web
+server that dies while serving is reported here as one ``error:`` line with exit code 1.
 """
 
 from __future__ import annotations
@@ -11,8 +11,9 @@ import json
 import signal
 import sys
 import threading
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
@@ -35,6 +36,10 @@ from heli_service.cli.run import execute, finish
 from heli_service.core.metrics import METRIC_NAMES
 from heli_service.errors import ConfigError
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, open_native, serve_web
+
+if TYPE_CHECKING:  # the record modules load rerun and matplotlib: only when a command needs them
+    from heli_service.record.compare import ComparisonWriter
+    from heli_service.record.readback import RecordedRun
 
 #: How often the wait for Ctrl-C / SIGTERM also checks that the server is alive [s].
 POLL_S = 0.2
@@ -135,8 +140,6 @@ def compare(
 ) -> None:
     """Compare runs with and without global PPC: one recording, a figure, metrics side by side."""
     from heli_service.record import compare as cmp
-    from heli_service.record.figure import write_figure
-    from heli_service.record.writer import check_writable
 
     label_list = [x.strip() for x in labels.split(",")] if labels else None
     if recordings:
@@ -145,50 +148,92 @@ def compare(
                 "run options (--duration, --config, …) apply only when no recordings are given"
             )
         runs = cmp.load_recordings(recordings, label_list)
-        folder = Path(config_mod.RecordingConfig().dir)
+        outputs = Outputs.checked(record, figure, metrics, config_mod.RecordingConfig().dir)
     else:
         cfg = experiment_config(config_file, set_, duration=duration, rate=rate, x0=x0, seed=seed)
-        if label_list is not None and len(label_list) != 2:
-            raise ConfigError("--labels needs two labels when the runs are made now (ppc, no_ppc)")
-        names = label_list or ["ppc", "no_ppc"]
-        for name in names:
-            cmp.check_label(name)
-        folder = Path(cfg.recording.dir)
-        runs = []
-        for name, variant in zip(names, cmp.same_conditions(cfg), strict=True):
-            result = execute(variant, record=None, show_progress=not as_json, recording=False)
-            if result.status != "completed":
-                finish(result)
-            runs.append(cmp.from_result(result, name))
-    if record is None:
-        folder.mkdir(parents=True, exist_ok=True)
-        record = cmp.comparison_path(folder)
-    if figure is None:
-        figure = record.with_suffix(".png")
-    check_writable(record)
-    check_writable(figure)
-    if metrics is not None:
-        check_writable(metrics)
-    document = cmp.metrics_document(runs)
-    cmp.write_comparison(record, runs)
-    first = json.loads(runs[0].properties["config_json"])["run"]
-    write_figure(
-        figure,
-        runs,
-        title=f"{' vs '.join(r.label for r in runs)} — x0 = {first['x0']}, {first['duration_s']:g} s "
-        f"at {first['rate_hz']:g} Hz",
-        settle_s=runs[0].settle_s,
-    )
-    if metrics is not None:
-        metrics.write_text(json.dumps(document, indent=2))
+        names = labels_now(label_list)
+        outputs = Outputs.checked(record, figure, metrics, cfg.recording.dir)
+        runs = runs_made_now(cfg, names, show_progress=not as_json)
+    document = outputs.write(runs)
     if as_json:
-        out.print_json(json.dumps({**document, "recording": str(record), "figure": str(figure)}))
+        out.print_json(json.dumps({**document, **outputs.paths()}))
         return
     out.print(comparison_table(document))
-    out.print(f"recording: {record}")
-    out.print(f"figure: {figure}")
-    if metrics is not None:
-        out.print(f"metrics: {metrics}")
+    for name, path in outputs.paths().items():
+        out.print(f"{name}: {path}")
+
+
+def labels_now(labels: list[str] | None) -> list[str]:
+    """The labels of the two runs made now (``ppc``, ``no_ppc`` unless given)."""
+    from heli_service.record import compare as cmp
+
+    if labels is not None and len(labels) != 2:
+        raise ConfigError("--labels needs two labels when the runs are made now (ppc, no_ppc)")
+    names = labels or ["ppc", "no_ppc"]
+    for name in names:
+        cmp.check_label(name)
+    return names
+
+
+def runs_made_now(
+    cfg: config_mod.Config, labels: list[str], show_progress: bool
+) -> list[RecordedRun]:
+    """Run ``cfg`` with and without global PPC (unrecorded); a failed run ends the command."""
+    from heli_service.record import compare as cmp
+
+    runs = []
+    for label, variant in zip(labels, cmp.same_conditions(cfg), strict=True):
+        result = execute(variant, record=None, show_progress=show_progress, recording=False)
+        if result.status != "completed":
+            finish(result)
+        runs.append(cmp.from_result(result, label))
+    return runs
+
+
+@dataclass
+class Outputs:
+    """Where a comparison goes: its recording, its figure and (optionally) its metrics."""
+
+    recording: ComparisonWriter
+    figure: Path
+    metrics: Path | None
+
+    @classmethod
+    def checked(
+        cls, record: Path | None, figure: Path | None, metrics: Path | None, folder: str
+    ) -> Outputs:
+        """The targets (defaults under ``folder``), each checked writable before any work."""
+        from heli_service.record import compare as cmp
+        from heli_service.record.writer import check_writable
+
+        if record is None:
+            Path(folder).mkdir(parents=True, exist_ok=True)
+            record = cmp.comparison_path(Path(folder))
+        recording = cmp.ComparisonWriter(record)
+        figure = figure or record.with_suffix(".png")
+        check_writable(figure, "--figure")
+        if metrics is not None:
+            check_writable(metrics, "--metrics")
+        return cls(recording, figure, metrics)
+
+    def write(self, runs: list[RecordedRun]) -> dict[str, Any]:
+        """Write the recording, the figure and the metrics of ``runs``; the metrics document."""
+        from heli_service.record import compare as cmp
+        from heli_service.record.figure import write_figure
+
+        document = cmp.metrics_document(runs)
+        self.recording.write(runs)
+        write_figure(
+            self.figure, runs, title=cmp.figure_title(runs), settle_s=runs[0].config.run.settle_s
+        )
+        if self.metrics is not None:
+            self.metrics.write_text(json.dumps(document, indent=2))
+        return document
+
+    def paths(self) -> dict[str, str]:
+        """``{"recording": …, "figure": …[, "metrics": …]}``."""
+        paths = {"recording": str(self.recording.path), "figure": str(self.figure)}
+        return paths | ({"metrics": str(self.metrics)} if self.metrics is not None else {})
 
 
 def report(

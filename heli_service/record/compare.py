@@ -1,10 +1,12 @@
 """Comparing runs: with vs without global PPC, re-run on identical conditions or read back.
 
-A comparison is a list of :class:`RunView` (label + sample table + events + provenance), made
-either from fresh :class:`~heli_service.run.loop.RunResult` s or from recordings. From it come one
-comparison recording (each run under ``/runs/<label>/`` with the contract's sub-paths), the
-metrics side by side with their ratios, and a figure in the manner of the seed's Figures 3/4.
-The Rerun viewer cannot overlay two files, hence one recording with re-prefixed paths.
+A comparison is a list of :class:`~heli_service.record.readback.RecordedRun` (label, samples,
+events, recording properties, typed config, metrics), made either from fresh
+:class:`~heli_service.run.result.RunResult` s (:func:`from_result`) or read from recordings
+(:func:`load_recordings`). From it come one comparison recording (each run under
+``/runs/<label>/`` with the contract's sub-paths, :class:`ComparisonWriter`), the metrics side
+by side with their ratios, and a figure in the manner of the seed's Figures 3/4. The Rerun
+viewer cannot overlay two files, hence one recording with re-prefixed paths.
 """
 
 from __future__ import annotations
@@ -13,18 +15,22 @@ import json
 import re
 import uuid
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from heli_service.config import Config
 from heli_service.core.metrics import METRIC_NAMES
 from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
-from heli_service.record.contract import PARTIAL_SUFFIX, RUNS_ROOT
+from heli_service.record.contract import (
+    COMPARISON_PROPERTIES,
+    HELI_PROPERTIES,
+    PARTIAL_SUFFIX,
+    RESULT_PROPERTIES,
+    run_root,
+)
 from heli_service.record.readback import RecordedRun, read_runs
 from heli_service.record.writer import (
     check_writable,
@@ -37,70 +43,32 @@ from heli_service.record.writer import (
     send_rows,
     send_styles,
 )
-from heli_service.run.result import Event, RunResult, json_safe, metrics_of
-from heli_service.run.schema import COLUMN
+from heli_service.run.result import RunResult, json_safe
 
 LABEL_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
 
 
-@dataclass
-class RunView:
-    """One run as a comparison sees it."""
-
-    label: str
-    samples: np.ndarray  #: (n, WIDTH) rows, see :mod:`heli_service.run.schema`
-    events: list[Event]
-    properties: dict[str, Any]  #: the ``heli`` recording properties
-    result: dict[str, Any] = field(default_factory=dict)  #: the ``result`` properties
-    metrics: dict[str, dict[str, float]] = field(default_factory=dict)
-
-    def column(self, name: str) -> np.ndarray:
-        return self.samples[:, COLUMN[name]]
-
-    @property
-    def settle_s(self) -> float:
-        return float(json.loads(self.properties["config_json"])["run"]["settle_s"])
-
-
-def from_result(result: RunResult, label: str | None = None) -> RunView:
-    """A fresh run (its metrics are the loop's own)."""
-
-    return RunView(
-        label or result.info.variant,
-        result.samples,
-        list(result.events),
-        run_properties(result.info),
-        result_properties(result),
-        result.metrics,
+def from_result(result: RunResult, label: str | None = None) -> RecordedRun:
+    """A run made now, in the terms it will be recorded in (its metrics are the loop's own)."""
+    return RecordedRun(
+        label=label or str(result.info.variant),
+        samples=result.samples,
+        events=list(result.events),
+        properties=run_properties(result.info),
+        result=result_properties(result),
+        config=result.info.config,
+        loop_metrics=result.metrics,
     )
 
 
-def from_recording(run: RecordedRun, label: str | None = None) -> RunView:
-    """A run read back; its metrics are recomputed from the recorded samples."""
-    view = RunView(label or run.label, run.samples, run.events, run.properties, run.result)
-    view.metrics = metrics_of(view.samples, view.events, view.settle_s)
-    return view
+def load_recordings(
+    paths: Sequence[Path], labels: Sequence[str] | None = None
+) -> list[RecordedRun]:
+    """Read runs from recordings, refusing incomplete files and files that are not heli runs.
 
-
-def load_recordings(paths: Sequence[Path], labels: Sequence[str] | None = None) -> list[RunView]:
-    """Read runs from recordings, refusing incomplete files and files that are not heli runs."""
-    runs: list[RecordedRun] = []
-    for path in paths:
-        path = Path(path)
-        if path.name.endswith(PARTIAL_SUFFIX):
-            raise RecordingError(
-                f"{path} is an unfinished recording (the run did not close it); "
-                "rename it without .partial to use what it holds"
-            )
-        found = read_runs(path)
-        for run in found:
-            if not run.result:
-                raise RecordingError(
-                    f"{path} is incomplete (no end-of-run record: truncated, or still being written)"
-                )
-            if len(run.samples) == 0:
-                raise RecordingError(f"{path} holds no samples")
-        runs.extend(found)
+    ``labels`` renames the runs in order (default: their own labels, made unique).
+    """
+    runs = [run for path in paths for run in _read_complete(Path(path))]
     if labels is not None:
         if len(labels) != len(runs):
             raise ConfigError(
@@ -113,7 +81,25 @@ def load_recordings(paths: Sequence[Path], labels: Sequence[str] | None = None) 
         check_label(name)
     if len(set(names)) != len(names):
         raise ConfigError(f"labels must be unique, got {', '.join(names)}")
-    return [from_recording(run, name) for run, name in zip(runs, names, strict=True)]
+    return [replace(run, label=name) for run, name in zip(runs, names, strict=True)]
+
+
+def _read_complete(path: Path) -> list[RecordedRun]:
+    """The runs of one recording that was closed whole, each with an outcome and samples."""
+    if path.name.endswith(PARTIAL_SUFFIX):
+        raise RecordingError(
+            f"{path} is an unfinished recording (the run did not close it); "
+            "rename it without .partial to use what it holds"
+        )
+    runs = read_runs(path)
+    for run in runs:
+        if not run.result:
+            raise RecordingError(
+                f"{path} is incomplete (no end-of-run record: truncated, or still being written)"
+            )
+        if len(run.samples) == 0:
+            raise RecordingError(f"{path} holds no samples")
+    return runs
 
 
 def check_label(label: str) -> None:
@@ -140,33 +126,54 @@ def comparison_path(folder: Path) -> Path:
     return folder / f"{now:%Y%m%dT%H%M%SZ}-compare-{uuid.uuid4().hex[:6]}.rrd"
 
 
-def write_comparison(path: Path, runs: Sequence[RunView]) -> Path:
-    """One recording with every run under ``/runs/<label>/`` and the overlay dashboard."""
-    from dashboards import comparison
-
-    check_writable(path)
-    partial = path.with_name(path.name + PARTIAL_SUFFIX)
-    labels = [run.label for run in runs]
-    rec = open_stream(f"compare-{path.stem}", partial, comparison(labels))
-    try:
-        rec.send_recording_name(f"compare: {' vs '.join(labels)}")
-        send_properties(rec, "comparison", {"labels": json.dumps(labels)})
-        for index, run in enumerate(runs):
-            root = f"{RUNS_ROOT}/{run.label}"
-            send_properties(rec, "heli", run.properties, root)
-            if run.result:
-                send_properties(rec, "result", run.result, root)
-            send_styles(rec, root, run.label, index)
-            send_rows(rec, run.samples, root)
-            for event in run.events:
-                send_event(rec, event, root)
-    finally:
-        close_stream(rec)
-    partial.replace(path)
-    return path
+def figure_title(runs: Sequence[RecordedRun]) -> str:
+    """``ppc vs no_ppc — x0 = (…), 20 s at 1000 Hz`` (the conditions of the first run)."""
+    first = runs[0].config.run
+    labels = " vs ".join(run.label for run in runs)
+    return f"{labels} — x0 = {list(first.x0)}, {first.duration_s:g} s at {first.rate_hz:g} Hz"
 
 
-def metrics_document(runs: Sequence[RunView]) -> dict[str, Any]:
+class ComparisonWriter:
+    """One recording with every run under ``/runs/<label>/`` and the overlay dashboard.
+
+    Made before the runs are (the target is checked then, so a bad path fails before any
+    work); :meth:`write` writes ``<path>.partial`` and renames it once it is whole.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        check_writable(self.path)
+
+    def write(self, runs: Sequence[RecordedRun]) -> Path:
+        """Write ``runs`` (in order: the first one's colours are the contract's defaults)."""
+        from dashboards import comparison
+
+        partial = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
+        labels = [run.label for run in runs]
+        rec = open_stream(f"compare-{self.path.stem}", partial, comparison(labels))
+        try:
+            rec.send_recording_name(f"compare: {' vs '.join(labels)}")
+            send_properties(rec, COMPARISON_PROPERTIES, {"labels": json.dumps(labels)})
+            for index, run in enumerate(runs):
+                _send_run(rec, run, index)
+        finally:
+            close_stream(rec)
+        partial.replace(self.path)
+        return self.path
+
+
+def _send_run(rec, run: RecordedRun, index: int) -> None:
+    root = run_root(run.label)
+    send_properties(rec, HELI_PROPERTIES, run.properties, root)
+    if run.result:
+        send_properties(rec, RESULT_PROPERTIES, run.result, root)
+    send_styles(rec, root, run.label, index)
+    send_rows(rec, run.samples, root)
+    for event in run.events:
+        send_event(rec, event, root)
+
+
+def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
     """``{"runs": {label: {"pitch": {...}, "yaw": {...}}}, "ratios": ...}`` (ratios to the first)."""
     first = runs[0]
     ratios = {

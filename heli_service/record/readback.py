@@ -1,8 +1,10 @@
-"""Read a heli recording back into the loop's row table (rerun-sdk 0.41 ``RrdReader``).
+"""Read a heli recording back as :class:`RecordedRun` (rerun-sdk 0.41 ``RrdReader``).
 
-The inverse of :mod:`heli_service.record.writer`: the entity contract is mapped back to the
-signal columns of :mod:`heli_service.run.schema`, so metrics, reports and comparisons run on
-exactly the numbers the loop produced.
+The inverse of :mod:`heli_service.record.writer`: the entity contract
+(:mod:`heli_service.record.contract`) is mapped back to the signal columns of
+:mod:`heli_service.run.schema`, so metrics, reports and comparisons run on exactly the numbers
+the loop produced. :class:`RecordedRun` is also what a comparison holds for a run made now
+(:func:`heli_service.record.compare.from_result`): a run in the recording's terms.
 """
 
 from __future__ import annotations
@@ -15,42 +17,52 @@ from typing import Any
 
 import numpy as np
 
-from heli_service.errors import RecordingError
+from heli_service import config as config_mod
+from heli_service.config import Config
+from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import (
+    COMPARISON_PROPERTIES,
     ENTITIES,
     EVENTS_ENTITY,
+    HELI_PROPERTIES,
+    RESULT_PROPERTIES,
     RUNS_ROOT,
-    property_name,
+    STEP_TIMELINE,
+    TIME_TIMELINE,
+    entity_path,
+    property_path,
+    run_root,
 )
-from heli_service.run.result import Event
+from heli_service.run.result import Event, metrics_of
 from heli_service.run.schema import COLUMN, WIDTH, EventKind
 
 SCALARS = "Scalars:scalars"
+TEXT = "TextLog:text"
 
 
 @dataclass
 class RecordedRun:
-    """One run as read from a recording."""
+    """One run in the recording's terms: read back, or made now and about to be recorded."""
 
-    path: Path
-    prefix: str
+    label: str  #: its label in a comparison, else its variant (``ppc`` / ``no_ppc``)
+    samples: np.ndarray  #: (n, WIDTH) rows in the order of ``schema.NAMES``
+    events: list[Event]
     properties: dict[str, Any]  #: the ``heli`` recording properties (run id, variant, …)
     result: dict[str, Any]  #: the ``result`` properties (status, metrics, …); {} if cut short
-    samples: np.ndarray  #: (n, WIDTH) in the order of ``signals.NAMES``
-    events: list[Event] = field(default_factory=list)
+    config: Config  #: validated from the ``config_json`` property
+    path: Path | None = None  #: the recording it was read from (None: made now)
+    #: the loop's own metrics for a run made now; None: recomputed from the samples
+    loop_metrics: dict[str, dict[str, float]] | None = field(default=None, repr=False)
 
     @property
-    def label(self) -> str:
-        """The run's label in a comparison, else its variant (``ppc`` / ``no_ppc``)."""
-        if self.prefix:
-            return self.prefix.rsplit("/", 1)[-1]
-        return str(self.properties.get("variant", self.path.stem))
-
-    @property
-    def config_data(self) -> dict[str, Any]:
-        return json.loads(self.properties["config_json"])
+    def metrics(self) -> dict[str, dict[str, float]]:
+        """Per-axis metrics: the loop's own, or computed from the samples and events."""
+        if self.loop_metrics is None:
+            self.loop_metrics = metrics_of(self.samples, self.events, self.config.run.settle_s)
+        return self.loop_metrics
 
     def column(self, name: str) -> np.ndarray:
+        """One signal by name (see :mod:`heli_service.run.schema`)."""
         return self.samples[:, COLUMN[name]]
 
 
@@ -79,7 +91,7 @@ def read_runs(path: Path | str) -> list[RecordedRun]:
     """Every run in ``path``: the one run of a plain recording, or each run of a comparison."""
     path = Path(path)
     chunks = _open(path)
-    head, tail = f"/__properties/{RUNS_ROOT}.", ".heli"
+    head, tail = property_path(RUNS_ROOT, ""), f".{HELI_PROPERTIES}"
     labels = sorted(
         {
             str(c.entity_path)[len(head) : -len(tail)]
@@ -91,12 +103,12 @@ def read_runs(path: Path | str) -> list[RecordedRun]:
         return [run_from_chunks(path, chunks)]
     order = _comparison_order(chunks)
     labels.sort(key=lambda label: order.index(label) if label in order else len(order))
-    return [run_from_chunks(path, chunks, f"{RUNS_ROOT}/{label}") for label in labels]
+    return [run_from_chunks(path, chunks, run_root(label)) for label in labels]
 
 
 def _comparison_order(chunks: list) -> list[str]:
     for chunk in chunks:
-        if str(chunk.entity_path) == "/__properties/comparison":
+        if str(chunk.entity_path) == property_path("", COMPARISON_PROPERTIES):
             row = chunk.to_record_batch().to_pylist()[0]
             return list(json.loads(_first(row.get("labels", "[]"))))
     return []
@@ -110,50 +122,68 @@ def read_run(path: Path | str, prefix: str = "") -> RecordedRun:
 
 
 def run_from_chunks(path: Path, chunks: list, prefix: str = "") -> RecordedRun:
-    """Assemble one run from already loaded chunks."""
-    root = f"/{prefix.strip('/')}" if prefix.strip("/") else ""
-    props: dict[str, Any] = {}
-    result: dict[str, Any] = {}
-    prop_heli = "/__properties/" + property_name(root.strip("/"), "heli")
-    prop_result = "/__properties/" + property_name(root.strip("/"), "result")
+    """Assemble one run (the one under ``/<prefix>``) from already loaded chunks."""
+    prefix = prefix.strip("/")
+    found: dict[str, dict[str, Any]] = {HELI_PROPERTIES: {}, RESULT_PROPERTIES: {}}
+    properties = {property_path(prefix, name): name for name in found}
+    wanted = {entity_path(prefix, name): name for name in ENTITIES}
+    events_path = entity_path(prefix, EVENTS_ENTITY)
     per_entity: dict[str, list[tuple[np.ndarray, np.ndarray, np.ndarray]]] = {}
     events: list[Event] = []
-    wanted = {f"{root}/{name}": name for name in ENTITIES}
-    events_path = f"{root}/{EVENTS_ENTITY}"
     for chunk in chunks:
         entity = str(chunk.entity_path)
-        if entity in (prop_heli, prop_result):
+        if entity in properties:
             row = chunk.to_record_batch().to_pylist()[0]
-            target = props if entity == prop_heli else result
-            target.update({k: _first(v) for k, v in row.items() if not k.startswith("rerun.")})
+            found[properties[entity]].update(
+                {k: _first(v) for k, v in row.items() if not k.startswith("rerun.")}
+            )
         elif entity in wanted:
             batch = chunk.to_record_batch()
-            if SCALARS not in batch.schema.names or "step" not in batch.schema.names:
-                continue
-            step = batch.column("step").to_numpy()
-            time_s = batch.column("time").cast("int64").to_numpy() * 1e-9
-            column = batch.column(SCALARS)
-            values = column.flatten().to_numpy(zero_copy_only=False).reshape(len(step), -1)
-            per_entity.setdefault(wanted[entity], []).append((step, time_s, values))
+            if {SCALARS, STEP_TIMELINE} <= set(batch.schema.names):
+                per_entity.setdefault(wanted[entity], []).append(_scalars(batch))
         elif entity == events_path:
             batch = chunk.to_record_batch()
-            if {"time", "kind", "TextLog:text"} <= set(batch.schema.names):
+            if {TIME_TIMELINE, "kind", TEXT} <= set(batch.schema.names):
                 events.extend(_events(batch))
+    props = found[HELI_PROPERTIES]
     if not props:
         raise RecordingError(
             f"{path} is not a heli run recording (no heli properties"
             + (f" under /{prefix}" if prefix else "")
             + ")"
         )
-    samples = _assemble(path, per_entity)
     events.sort(key=lambda event: (event.step, event.time_s))
-    return RecordedRun(path, prefix, props, result, samples, events)
+    return RecordedRun(
+        label=prefix.rsplit("/", 1)[-1] if prefix else str(props.get("variant", path.stem)),
+        samples=_assemble(per_entity),
+        events=events,
+        properties=props,
+        result=found[RESULT_PROPERTIES],
+        config=_config(path, props),
+        path=path,
+    )
+
+
+def _config(path: Path, props: dict[str, Any]) -> Config:
+    """The run's config, validated from its ``config_json`` property."""
+    try:
+        return config_mod.validate(json.loads(props["config_json"]), source="config_json")
+    except (KeyError, json.JSONDecodeError, ConfigError) as exc:
+        raise RecordingError(f"{path} holds no valid run config ({exc})") from None
+
+
+def _scalars(batch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps, times [s] and the (n, k) values of one chunk of a scalar entity."""
+    step = batch.column(STEP_TIMELINE).to_numpy()
+    time_s = batch.column(TIME_TIMELINE).cast("int64").to_numpy() * 1e-9
+    values = batch.column(SCALARS).flatten().to_numpy(zero_copy_only=False)
+    return step, time_s, values.reshape(len(step), -1)
 
 
 def _events(batch) -> list[Event]:
     """The events of one chunk of ``/events`` (text, kind and data as the writer logged them)."""
-    times = batch.column("time").cast("int64").to_numpy() * 1e-9
-    columns = (batch.column(name).to_pylist() for name in ("step", "kind", "TextLog:text", "data"))
+    times = batch.column(TIME_TIMELINE).cast("int64").to_numpy() * 1e-9
+    columns = (batch.column(name).to_pylist() for name in (STEP_TIMELINE, "kind", TEXT, "data"))
     return [
         Event(
             int(step),
@@ -166,10 +196,12 @@ def _events(batch) -> list[Event]:
     ]
 
 
-def _assemble(path: Path, per_entity: dict) -> np.ndarray:
-    if "tracking/pitch" not in per_entity:
+def _assemble(per_entity: dict) -> np.ndarray:
+    """The row table from each entity's chunks, on the steps of the contract's first entity."""
+    first = next(iter(ENTITIES))
+    if first not in per_entity:
         return np.empty((0, WIDTH))
-    steps = np.unique(np.concatenate([s for s, _, _ in per_entity["tracking/pitch"]]))
+    steps = np.unique(np.concatenate([s for s, _, _ in per_entity[first]]))
     rows = np.full((len(steps), WIDTH), np.nan)
     rows[:, COLUMN["step"]] = steps
     for name, parts in per_entity.items():
