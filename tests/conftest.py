@@ -75,3 +75,43 @@ def cli_env() -> dict[str, str]:
     env.pop("HELI_DEBUG", None)
     env["COLUMNS"] = "120"
     return env
+
+
+# -- Helpers several test modules use (a test module imports only from here) ----------------
+# Imported here rather than at the top so that additions to this file stay at its end.
+import socket  # noqa: E402
+import subprocess  # noqa: E402
+
+
+def heli(
+    *args: str, cwd: Path, env: dict[str, str], timeout: float = 120, **kw
+) -> subprocess.CompletedProcess:
+    """Run the real ``heli`` console script in ``cwd`` and capture its output as text."""
+    return subprocess.run(
+        [heli_exe(), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout, **kw
+    )
+
+
+def assert_one_line_error(done: subprocess.CompletedProcess, *needles: str) -> None:
+    """The command failed with one ``error:`` line on stderr holding every needle (no traceback)."""
+    assert done.returncode != 0
+    assert "Traceback" not in done.stderr and "Traceback" not in done.stdout
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1, done.stderr
+    assert lines[0].startswith("error: ")
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+
+
+def free_ports(n: int) -> list[int]:
+    """``n`` distinct ports that are free on 127.0.0.1 right now."""
+    socks = []
+    try:
+        for _ in range(n):
+            s = socket.socket()
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()

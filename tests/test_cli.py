@@ -5,34 +5,15 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import heli_exe
+from conftest import assert_one_line_error, heli, heli_exe
 from typer.testing import CliRunner
 
 from heli_service.cli.app import app
 
 runner = CliRunner()
-
-
-def heli(
-    *args: str, cwd: Path, env: dict[str, str], timeout: float = 120, **kw
-) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [heli_exe(), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout, **kw
-    )
-
-
-def assert_one_line_error(done: subprocess.CompletedProcess, *needles: str) -> None:
-    assert done.returncode != 0
-    assert "Traceback" not in done.stderr and "Traceback" not in done.stdout
-    lines = [line for line in done.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1, done.stderr
-    assert lines[0].startswith("error: ")
-    for needle in needles:
-        assert needle in lines[0], lines[0]
 
 
 def test_run_json_through_cli_runner():

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import assert_one_line_error, heli
 from rerun.chunk import RrdReader
-from test_cli import assert_one_line_error, heli
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
 

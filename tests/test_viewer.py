@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import heli_exe
+from conftest import free_ports, heli_exe
 from PIL import Image
 
 from heli_service.errors import HeliError
@@ -54,20 +54,6 @@ MIN_PIXELS = 500
 #: Data appeared 10-15 s after the page opened here (20-30 s on a loaded machine).
 DATA_TIMEOUT_S = 120.0
 POLL_S = 2.0
-
-
-def free_ports(n: int) -> list[int]:
-    """``n`` distinct ports that are free on 127.0.0.1 right now."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket()
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def port_is_free(port: int) -> bool:
