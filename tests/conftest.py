@@ -115,3 +115,14 @@ def free_ports(n: int) -> list[int]:
     finally:
         for s in socks:
             s.close()
+
+
+def blueprint_views(node) -> list:
+    """Every view of a Rerun blueprint (or container), walked through its containers."""
+    import rerun.blueprint as rrb
+
+    if isinstance(node, rrb.Blueprint):
+        return blueprint_views(node.root_container)
+    if isinstance(node, rrb.View):
+        return [node]
+    return [view for child in node.contents for view in blueprint_views(child)]

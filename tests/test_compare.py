@@ -9,8 +9,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_one_line_error, heli
+from conftest import assert_one_line_error, blueprint_views, heli
 from rerun.chunk import RrdReader
+
+from dashboards import comparison
+from heli_service.record.contract import ENTITY_TABLE
+from heli_service.record.readback import read_run, read_runs
+from heli_service.run.schema import EventKind
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
 
@@ -230,6 +235,47 @@ def test_bad_recordings_are_refused(kind, needle, good_run, tmp_path, cli_env):
     )
     done = heli("report", str(bad), cwd=tmp_path, env=cli_env)
     assert_one_line_error(done, needle)
+
+
+def test_events_survive_a_comparison_of_recordings(good_run, tmp_path, cli_env):
+    """Kinds, steps, messages and data of every event come back from the comparison recording."""
+    done = heli(
+        "compare", str(good_run), str(good_run), "--record", "gg.rrd", cwd=tmp_path, env=cli_env
+    )
+    assert done.returncode == 0, done.stderr
+    original = read_run(good_run).events
+    assert {e.kind for e in original} >= {
+        EventKind.RUN_STARTED,
+        EventKind.SATURATION,
+        EventKind.RUN_STOPPED,
+    }
+    runs = read_runs(tmp_path / "gg.rrd")
+    assert [run.label for run in runs] == ["ppc", "ppc_2"]
+    for run in runs:
+        assert [(e.step, e.kind, e.message, dict(e.data)) for e in run.events] == [
+            (e.step, e.kind, e.message, dict(e.data)) for e in original
+        ]
+        np.testing.assert_allclose(
+            [e.time_s for e in run.events], [e.time_s for e in original], atol=1e-9
+        )
+
+
+def test_comparison_dashboard_shows_what_the_comparison_recorded(direct):
+    """Every panel's contents are recorded entities; every compared entity of each run has one."""
+    folder, _, _ = direct
+    recorded = {
+        str(c.entity_path)
+        for c in RrdReader(str(folder / "c.rrd")).stream()
+        if "Scalars:scalars" in c.to_record_batch().schema.names
+    }
+    shown = set()
+    for view in blueprint_views(comparison(["ppc", "no_ppc"])):
+        assert str(view.origin) == "/runs"
+        shown.update(str(path) for path in view.contents)
+    assert len(shown) > 10
+    assert shown - {"/runs/ppc/events", "/runs/no_ppc/events"} <= recorded
+    compared = {e.path for e in ENTITY_TABLE if e.compared}
+    assert {p for p in recorded if p.split("/", 3)[3] in compared} <= shown
 
 
 def test_bad_labels_and_mixed_options(good_run, tmp_path, cli_env):

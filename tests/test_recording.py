@@ -9,8 +9,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun.blueprint as rrb
+from conftest import blueprint_views
 from rerun.chunk import RrdReader
 
+from dashboards import single_run
 from heli_service import __version__, config
 from heli_service.errors import RecordingError
 from heli_service.record.contract import ENTITIES
@@ -111,6 +114,25 @@ def test_infinite_bound_at_the_funnel_start_is_a_gap_not_a_number(recorded):
             first = batch.column("Scalars:scalars").to_pylist()[steps.index(0)]
             break
     assert first[0] == pytest.approx(0.2) and np.isnan(first[1]) and np.isnan(first[2])
+
+
+def test_every_recorded_entity_has_a_panel_and_every_panel_shows_a_recorded_entity(recorded):
+    """The single-run dashboard and what the writer records, compared on the file itself."""
+    path, _ = recorded
+    scalars, texts = set(), set()
+    for chunk in RrdReader(str(path)).stream():
+        names = chunk.to_record_batch().schema.names
+        if "Scalars:scalars" in names:
+            scalars.add(str(chunk.entity_path))
+        if "TextLog:text" in names:
+            texts.add(str(chunk.entity_path))
+    views = blueprint_views(single_run())
+    plots = [str(v.origin) for v in views if isinstance(v, rrb.TimeSeriesView)]
+    logs = [str(v.origin) for v in views if isinstance(v, rrb.TextLogView)]
+    assert len(plots) + len(logs) == len(views)
+    assert sorted(plots) == sorted(scalars)  # one panel per recorded entity, no panel on nothing
+    assert logs == ["/events"] and texts == {"/events"}
+    assert len({v.name for v in views}) == len(views)  # panel titles tell the panels apart
 
 
 def test_entity_table_covers_every_signal():
