@@ -36,6 +36,7 @@ from heli_service.cli.run import execute, finish
 from heli_service.core.metrics import METRIC_NAMES
 from heli_service.errors import ConfigError
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, open_native, serve_web
+from heli_service.run.schema import Status
 
 if TYPE_CHECKING:  # the record modules load rerun and matplotlib: only when a command needs them
     from heli_service.record.compare import ComparisonWriter
@@ -184,7 +185,7 @@ def runs_made_now(
     runs = []
     for label, variant in zip(labels, cmp.same_conditions(cfg), strict=True):
         result = execute(variant, record=None, show_progress=show_progress, recording=False)
-        if result.status != "completed":
+        if result.status is not Status.COMPLETED:
             finish(result)
         runs.append(cmp.from_result(result, label))
     return runs

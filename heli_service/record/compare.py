@@ -25,6 +25,7 @@ from heli_service.core.metrics import METRIC_NAMES
 from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import (
+    COMPARISON_LABELS,
     COMPARISON_PROPERTIES,
     HELI_PROPERTIES,
     PARTIAL_SUFFIX,
@@ -153,7 +154,7 @@ class ComparisonWriter:
         rec = open_stream(f"compare-{self.path.stem}", partial, comparison(labels))
         try:
             rec.send_recording_name(f"compare: {' vs '.join(labels)}")
-            send_properties(rec, COMPARISON_PROPERTIES, {"labels": json.dumps(labels)})
+            send_properties(rec, COMPARISON_PROPERTIES, {COMPARISON_LABELS: json.dumps(labels)})
             for index, run in enumerate(runs):
                 _send_run(rec, run, index)
         finally:

@@ -135,6 +135,9 @@ ENTITIES: Mapping[str, Entity] = {entity.path: entity for entity in ENTITY_TABLE
 
 EVENTS_ENTITY = "events"
 EVENTS_PANEL = "events"
+#: Beside its text line, each event carries its kind and its data (JSON) under these names.
+EVENT_KIND_FIELD = "kind"
+EVENT_DATA_FIELD = "data"
 
 
 #: Log level of an event in the viewer (INFO for the kinds not named).
@@ -156,6 +159,7 @@ RUN_PALETTES = ((PITCH_COLOR, YAW_COLOR), (0xFF7F0EFF, 0x9467BDFF), (0x2CA02CFF,
 HELI_PROPERTIES = "heli"
 RESULT_PROPERTIES = "result"
 COMPARISON_PROPERTIES = "comparison"
+COMPARISON_LABELS = "labels"  #: the comparison's run labels in order (JSON list)
 
 
 def run_root(label: str) -> str:

@@ -21,8 +21,11 @@ from heli_service import config as config_mod
 from heli_service.config import Config
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import (
+    COMPARISON_LABELS,
     COMPARISON_PROPERTIES,
     ENTITIES,
+    EVENT_DATA_FIELD,
+    EVENT_KIND_FIELD,
     EVENTS_ENTITY,
     HELI_PROPERTIES,
     RESULT_PROPERTIES,
@@ -110,7 +113,7 @@ def _comparison_order(chunks: list) -> list[str]:
     for chunk in chunks:
         if str(chunk.entity_path) == property_path("", COMPARISON_PROPERTIES):
             row = chunk.to_record_batch().to_pylist()[0]
-            return list(json.loads(_first(row.get("labels", "[]"))))
+            return list(json.loads(_first(row.get(COMPARISON_LABELS, "[]"))))
     return []
 
 
@@ -143,7 +146,7 @@ def run_from_chunks(path: Path, chunks: list, prefix: str = "") -> RecordedRun:
                 per_entity.setdefault(wanted[entity], []).append(_scalars(batch))
         elif entity == events_path:
             batch = chunk.to_record_batch()
-            if {TIME_TIMELINE, "kind", TEXT} <= set(batch.schema.names):
+            if {TIME_TIMELINE, EVENT_KIND_FIELD, TEXT} <= set(batch.schema.names):
                 events.extend(_events(batch))
     props = found[HELI_PROPERTIES]
     if not props:
@@ -183,7 +186,8 @@ def _scalars(batch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 def _events(batch) -> list[Event]:
     """The events of one chunk of ``/events`` (text, kind and data as the writer logged them)."""
     times = batch.column(TIME_TIMELINE).cast("int64").to_numpy() * 1e-9
-    columns = (batch.column(name).to_pylist() for name in (STEP_TIMELINE, "kind", TEXT, "data"))
+    names = (STEP_TIMELINE, EVENT_KIND_FIELD, TEXT, EVENT_DATA_FIELD)
+    columns = (batch.column(name).to_pylist() for name in names)
     return [
         Event(
             int(step),

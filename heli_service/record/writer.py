@@ -25,6 +25,8 @@ from heli_service.errors import RecordingError
 from heli_service.record.contract import (
     APPLICATION_ID,
     ENTITIES,
+    EVENT_DATA_FIELD,
+    EVENT_KIND_FIELD,
     EVENT_LEVELS,
     EVENTS_ENTITY,
     HELI_PROPERTIES,
@@ -118,10 +120,14 @@ def send_event(rec: rr.RecordingStream, event: Event, root: str = "") -> None:
     """One line of the event log at the event's own time; kind and data ride along typed."""
     rec.set_time(TIME_TIMELINE, duration=event.time_s)
     rec.set_time(STEP_TIMELINE, sequence=event.step)
+    typed: dict[str, Any] = {
+        EVENT_KIND_FIELD: str(event.kind),
+        EVENT_DATA_FIELD: json.dumps(json_safe(dict(event.data))),
+    }
     rec.log(
         entity_path(root, EVENTS_ENTITY),
         rr.TextLog(event.message, level=EVENT_LEVELS.get(event.kind, "INFO")),
-        rr.AnyValues(kind=str(event.kind), data=json.dumps(json_safe(dict(event.data)))),
+        rr.AnyValues(**typed),
     )
 
 
