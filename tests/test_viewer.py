@@ -20,12 +20,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import heli_exe
+from conftest import free_ports, heli_exe
 from PIL import Image
 
 from heli_service.errors import HeliError
 from heli_service.record import viewer
-from heli_service.record.contract import ENTITIES
+from heli_service.record.contract import PITCH_COLOR, YAW_COLOR
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = [
@@ -41,8 +41,8 @@ CHROMIUM_ARGS = [
 VIEWPORT = {"width": 1600, "height": 1000}
 SCREENSHOT_COPY = Path("/tmp/heli_view_screenshot.png")
 
-#: The pitch and yaw series colours of the recording (RGB), taken from ENTITIES.
-PITCH_RGB, YAW_RGB = (tuple(ENTITIES["state/rates"][2][i].to_bytes(4, "big")[:3]) for i in (0, 1))
+#: The pitch and yaw series colours of the recording (RGB), taken from the contract.
+PITCH_RGB, YAW_RGB = (tuple(color.to_bytes(4, "big")[:3]) for color in (PITCH_COLOR, YAW_COLOR))
 assert (PITCH_RGB, YAW_RGB) == ((0x1F, 0x77, 0xB4), (0xD6, 0x27, 0x28))
 #: A pixel "is" a series colour within this Euclidean RGB distance (anti-aliased line cores).
 COLOUR_TOLERANCE = 40
@@ -54,20 +54,6 @@ MIN_PIXELS = 500
 #: Data appeared 10-15 s after the page opened here (20-30 s on a loaded machine).
 DATA_TIMEOUT_S = 120.0
 POLL_S = 2.0
-
-
-def free_ports(n: int) -> list[int]:
-    """``n`` distinct ports that are free on 127.0.0.1 right now."""
-    socks = []
-    try:
-        for _ in range(n):
-            s = socket.socket()
-            s.bind(("127.0.0.1", 0))
-            socks.append(s)
-        return [s.getsockname()[1] for s in socks]
-    finally:
-        for s in socks:
-            s.close()
 
 
 def port_is_free(port: int) -> bool:

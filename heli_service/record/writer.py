@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import rerun as rr
@@ -25,11 +25,19 @@ from heli_service.errors import RecordingError
 from heli_service.record.contract import (
     APPLICATION_ID,
     ENTITIES,
+    EVENT_DATA_FIELD,
+    EVENT_KIND_FIELD,
     EVENT_LEVELS,
     EVENTS_ENTITY,
-    FUNNEL_ENTITIES,
+    HELI_PROPERTIES,
     PARTIAL_SUFFIX,
+    PITCH_COLOR,
+    RESULT_PROPERTIES,
     RUN_PALETTES,
+    STEP_TIMELINE,
+    TIME_TIMELINE,
+    YAW_COLOR,
+    Entity,
     entity_path,
     property_name,
 )
@@ -40,55 +48,51 @@ if TYPE_CHECKING:  # the process module imports this one
     from heli_service.record.process import RecorderProcess
 
 
-def entity_block(entity: str, rows: np.ndarray) -> np.ndarray:
+def entity_block(entity: Entity, rows: np.ndarray) -> np.ndarray:
     """The (n, k) block of one entity's series from loop rows (∞ bounds become NaN gaps)."""
-    columns, names, _ = ENTITIES[entity]
-    block = rows[:, [COLUMN[c] for c in columns]]
-    if entity in FUNNEL_ENTITIES:  # e, +I, −I
+    block = rows[:, [COLUMN[c] for c in entity.columns]]
+    if entity.funnel:  # e, +I, −I
         bound = np.where(np.isfinite(block[:, 1]), block[:, 1], np.nan)
         block = np.column_stack((block[:, 0], bound, -bound))
     return block
 
 
-def check_writable(path: Path) -> None:
-    """Fail early, with one clear line, if ``path`` cannot become a recording.
+def check_writable(path: Path, option: str = "--record") -> None:
+    """Fail early, with one clear line naming ``option``, if ``path`` cannot be written.
 
     Probes by creating (and removing) the ``.partial`` file: permission bits alone do not tell
     (root ignores them, a read-only mount does not show in them).
     """
     folder = path.parent
+    pick = f"pick another {option} path"
     if not folder.exists():
-        raise RecordingError(
-            f"recording folder {folder} does not exist; create it or pick another --record path"
-        )
+        raise RecordingError(f"folder {folder} does not exist; create it or {pick}")
     if not folder.is_dir():
-        raise RecordingError(f"{folder} is not a folder; pick another --record path")
+        raise RecordingError(f"{folder} is not a folder; {pick}")
     if path.exists():
-        raise RecordingError(f"{path} already exists; pick another --record path or remove it")
+        raise RecordingError(f"{path} already exists; {pick} or remove it")
     probe = path.with_name(path.name + PARTIAL_SUFFIX)
     try:
         with probe.open("xb"):
             pass
     except FileExistsError:
         raise RecordingError(
-            f"{probe} exists (an interrupted recording?); remove it or pick another --record path"
+            f"{probe} exists (an interrupted recording?); remove it or {pick}"
         ) from None
     except OSError as exc:
-        raise RecordingError(
-            f"recording folder {folder} is not writable ({exc.strerror}); pick another --record path"
-        ) from None
+        raise RecordingError(f"folder {folder} is not writable ({exc.strerror}); {pick}") from None
     probe.unlink()
 
 
 def send_styles(rec: rr.RecordingStream, root: str = "", label: str = "", index: int = 0) -> None:
     """Name and colour every series once (static); in a comparison, names carry the label."""
     pitch_color, yaw_color = RUN_PALETTES[index % len(RUN_PALETTES)]
-    recolor = {0x1F77B4FF: pitch_color, 0xD62728FF: yaw_color}
-    for entity, (_, names, colors) in ENTITIES.items():
-        shown = [f"{n} ({label})" for n in names] if label else list(names)
-        palette = [recolor.get(c, c) for c in colors]
+    recolor = {PITCH_COLOR: pitch_color, YAW_COLOR: yaw_color}
+    for entity in ENTITIES.values():
+        shown = [f"{n} ({label})" for n in entity.series] if label else list(entity.series)
+        palette = [recolor.get(c, c) for c in entity.colors]
         rec.log(
-            entity_path(root, entity),
+            entity_path(root, entity.path),
             rr.SeriesLines(names=shown, colors=np.array(palette, dtype=np.uint32)),
             static=True,
         )
@@ -100,13 +104,13 @@ def send_rows(rec: rr.RecordingStream, rows: np.ndarray, root: str = "") -> None
     if n == 0:
         return
     indexes = [
-        rr.TimeColumn("time", duration=rows[:, COLUMN["time_s"]]),
-        rr.TimeColumn("step", sequence=rows[:, COLUMN["step"]].astype(np.int64)),
+        rr.TimeColumn(TIME_TIMELINE, duration=rows[:, COLUMN["time_s"]]),
+        rr.TimeColumn(STEP_TIMELINE, sequence=rows[:, COLUMN["step"]].astype(np.int64)),
     ]
-    for entity in ENTITIES:
+    for entity in ENTITIES.values():
         block = entity_block(entity, rows)
         rec.send_columns(
-            entity_path(root, entity),
+            entity_path(root, entity.path),
             indexes=indexes,
             columns=rr.Scalars.columns(scalars=block.reshape(-1)).partition([block.shape[1]] * n),
         )
@@ -114,12 +118,16 @@ def send_rows(rec: rr.RecordingStream, rows: np.ndarray, root: str = "") -> None
 
 def send_event(rec: rr.RecordingStream, event: Event, root: str = "") -> None:
     """One line of the event log at the event's own time; kind and data ride along typed."""
-    rec.set_time("time", duration=event.time_s)
-    rec.set_time("step", sequence=event.step)
+    rec.set_time(TIME_TIMELINE, duration=event.time_s)
+    rec.set_time(STEP_TIMELINE, sequence=event.step)
+    typed: dict[str, Any] = {
+        EVENT_KIND_FIELD: str(event.kind),
+        EVENT_DATA_FIELD: json.dumps(json_safe(dict(event.data))),
+    }
     rec.log(
         entity_path(root, EVENTS_ENTITY),
         rr.TextLog(event.message, level=EVENT_LEVELS.get(event.kind, "INFO")),
-        rr.AnyValues(kind=str(event.kind), data=json.dumps(json_safe(dict(event.data)))),
+        rr.AnyValues(**typed),
     )
 
 
@@ -166,12 +174,13 @@ def close_stream(rec: rr.RecordingStream) -> None:
 class Recorder:
     """A loop tap writing one run to one ``.rrd``, with the single-run dashboard embedded.
 
-    ``background=False`` sends each block inline (for runs as fast as possible). ``background=True``
-    hands blocks to a recorder *process* (``python -m heli_service.record.process``, fed over a pipe): a
-    thread in the control process would hold the GIL for ~0.1 ms per ``send_columns`` call
-    and delay the loop (p99 lateness 0.3 ms measured, against 0.07 ms without recording).
-    The process also outlives a crash of the control process long enough to flush what it
-    has, leaving a readable ``.partial`` file.
+    ``background=False`` sends each block inline through a :class:`StreamWriter` (for runs as
+    fast as possible). ``background=True`` hands blocks to a recorder *process*
+    (:class:`~heli_service.record.process.RecorderProcess`, fed over a pipe): a thread in the
+    control process would hold the GIL for ~0.1 ms per ``send_columns`` call and delay the loop
+    (p99 lateness 0.3 ms measured, against 0.07 ms without recording). The process also
+    outlives a crash of the control process long enough to flush what it has, leaving a
+    readable ``.partial`` file. Both take rows, events and the final properties alike.
     """
 
     def __init__(
@@ -188,45 +197,35 @@ class Recorder:
         self.flush_interval_s = flush_interval_s
         self.stream_urls = tuple(stream_urls)
         self.background = background
-        self._writer: StreamWriter | None = None
-        self._process: RecorderProcess | None = None
+        self._sink: StreamWriter | RecorderProcess | None = None
 
     # -- Tap interface ----------------------------------------------------------------------
-    def on_start(self, run) -> None:
-        props = run_properties(run)
-        if not self.background:
-            self._writer = StreamWriter(
-                run.run_id, self.partial, self.stream_urls, self.flush_interval_s
-            )
-            self._writer.start(props)
-            return
-        from heli_service.record.process import RecorderProcess
+    def on_start(self, run: RunInfo) -> None:
+        """Open the file (inline or in the recorder process) with the run's properties."""
+        spec = (run.run_id, self.partial, self.stream_urls, self.flush_interval_s)
+        if self.background:
+            from heli_service.record.process import RecorderProcess
 
-        self._process = RecorderProcess(
-            run.run_id, self.partial, self.stream_urls, self.flush_interval_s, props
-        )
+            self._sink = RecorderProcess(*spec, run_properties(run))
+        else:
+            self._sink = StreamWriter(*spec)
+            self._sink.start(run_properties(run))
 
     def on_block(self, rows: np.ndarray) -> None:
-        if self._writer is not None:
-            self._writer.handle("rows", rows)
-        elif self._process is not None:
-            self._process.send(b"R", rows.tobytes())
+        """Record a block of loop rows."""
+        if self._sink is not None:
+            self._sink.rows(rows)
 
-    def on_event(self, event) -> None:
-        if self._writer is not None:
-            self._writer.handle("event", event)
-        elif self._process is not None:
-            self._process.send(b"E", json.dumps(json_safe(event.to_json())).encode())
+    def on_event(self, event: Event) -> None:
+        """Record one event."""
+        if self._sink is not None:
+            self._sink.event(event)
 
-    def close(self, result) -> None:
+    def close(self, result: RunResult) -> None:
         """Store the outcome, close the file whole and rename it."""
-        props = result_properties(result)
-        if self._writer is not None:
-            error = self._writer.finish(props)
-        elif self._process is not None:
-            error = self._process.finish(props)
-        else:
+        if self._sink is None:
             return
+        error = self._sink.finish(result_properties(result))
         if error:
             raise RecordingError(f"recording {self.partial} failed: {error}")
         self.partial.replace(self.path)
@@ -236,32 +235,40 @@ class Recorder:
 class StreamWriter:
     """Owns the recording stream; used inline or inside the recorder process."""
 
-    def __init__(self, run_id: str, partial: Path, stream_urls, flush_interval_s: float):
+    def __init__(
+        self, run_id: str, partial: Path, stream_urls: Sequence[str], flush_interval_s: float
+    ) -> None:
         self.run_id = run_id
         self.partial = partial
-        self.stream_urls = stream_urls
+        self.stream_urls = tuple(stream_urls)
         self.flush_interval_s = flush_interval_s
         self.error: str | None = None
         self._last_flush = time.monotonic()
         self.rec: rr.RecordingStream | None = None
 
     def start(self, props: dict) -> None:
-        sinks = tuple(rr.GrpcSink(url) for url in self.stream_urls)
+        """Open the file (and any live sinks) with the dashboard, name and ``heli`` properties."""
         from dashboards import single_run
 
+        sinks = tuple(rr.GrpcSink(url) for url in self.stream_urls)
         self.rec = open_stream(self.run_id, self.partial, single_run(), sinks)
         self.rec.send_recording_name(self.run_id)
-        send_properties(self.rec, "heli", props)
+        send_properties(self.rec, HELI_PROPERTIES, props)
         send_styles(self.rec)
 
-    def handle(self, kind: str, item) -> None:
+    def rows(self, rows: np.ndarray) -> None:
+        """Send a block of rows (a failure is kept and reported by :meth:`finish`)."""
+        self._guarded(send_rows, rows)
+
+    def event(self, event: Event) -> None:
+        """Send one event (a failure is kept and reported by :meth:`finish`)."""
+        self._guarded(send_event, event)
+
+    def _guarded(self, send: Callable[[rr.RecordingStream, Any], None], item: Any) -> None:
         rec = self.rec
         assert rec is not None
         try:
-            if kind == "rows":
-                send_rows(rec, item)
-            else:
-                send_event(rec, item)
+            send(rec, item)
             if time.monotonic() - self._last_flush >= self.flush_interval_s:
                 rec.flush(timeout_sec=10.0)
                 self._last_flush = time.monotonic()
@@ -273,7 +280,7 @@ class StreamWriter:
         assert self.rec is not None
         try:
             if props is not None:
-                send_properties(self.rec, "result", props)
+                send_properties(self.rec, RESULT_PROPERTIES, props)
         finally:
             close_stream(self.rec)
         return self.error
