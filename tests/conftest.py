@@ -5,6 +5,9 @@ from __future__ import annotations
 import os
 import queue
 import shutil
+import signal
+import socket
+import subprocess
 import sys
 import threading
 import time
@@ -78,9 +81,6 @@ def cli_env() -> dict[str, str]:
 
 
 # -- Helpers several test modules use (a test module imports only from here) ----------------
-# Imported here rather than at the top so that additions to this file stay at its end.
-import socket  # noqa: E402
-import subprocess  # noqa: E402
 
 
 def heli(
@@ -126,3 +126,30 @@ def blueprint_views(node) -> list:
     if isinstance(node, rrb.View):
         return [node]
     return [view for child in node.contents for view in blueprint_views(child)]
+
+
+RELAXED = ROOT / "tests" / "data" / "relaxed.toml"  # deadline misses are not under test
+
+
+class Emulator:
+    """`heli emulator` as a child process; :attr:`port` is the pseudo-terminal it serves."""
+
+    def __init__(self, tmp_path: Path, *args: str) -> None:
+        self.log_path = tmp_path / "emulator.log"
+        self._log = self.log_path.open("w")
+        self.proc = subprocess.Popen(
+            [heli_exe(), "emulator", *args], stdout=subprocess.PIPE, stderr=self._log, text=True
+        )
+        self.port = self.proc.stdout.readline().strip()
+        assert self.port.startswith("/dev/"), self.port
+
+    def stop(self) -> str:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+        self._log.close()
+        return self.log_path.read_text()

@@ -14,9 +14,7 @@ import time
 from pathlib import Path
 
 import pytest
-from conftest import Lines, heli_exe
-from test_serial import RELAXED, Emulator
-from test_viewer import free_ports
+from conftest import RELAXED, Emulator, Lines, free_ports, heli_exe
 
 from heli_service.record.readback import read_run
 from heli_service.record.viewer import rerun_executable

@@ -13,35 +13,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import heli_exe
-from test_cli import assert_one_line_error
+from conftest import RELAXED, Emulator, assert_one_line_error, heli_exe
 
 from heli_service.record.readback import read_run
 from heli_service.run.schema import EventKind
-
-RELAXED = Path(__file__).parent / "data" / "relaxed.toml"  # deadline misses are not under test
-
-
-class Emulator:
-    def __init__(self, tmp_path: Path, *args: str) -> None:
-        self.log_path = tmp_path / "emulator.log"
-        self._log = self.log_path.open("w")
-        self.proc = subprocess.Popen(
-            [heli_exe(), "emulator", *args], stdout=subprocess.PIPE, stderr=self._log, text=True
-        )
-        self.port = self.proc.stdout.readline().strip()
-        assert self.port.startswith("/dev/"), self.port
-
-    def stop(self) -> str:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-        self._log.close()
-        return self.log_path.read_text()
 
 
 @pytest.fixture()
