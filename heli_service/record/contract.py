@@ -47,39 +47,35 @@ class Entity:
     compared: bool = True  #: has a panel in the comparison dashboard
 
 
+#: Per axis: its name (the signal suffix), its symbol and its colour.
+AXIS_STYLES = (("pitch", "θ", PITCH_COLOR), ("yaw", "φ", YAW_COLOR))
+
+
+def _tracking(axis: str, symbol: str, color: int) -> Entity:
+    return Entity(
+        f"tracking/{axis}",
+        (axis, f"{axis}_ref"),
+        (symbol, f"{symbol}_d"),
+        (color, REFERENCE_COLOR),
+        f"(a) {axis} {symbol} vs {symbol}_d [rad]",
+    )
+
+
+def _error(axis: str, symbol: str, color: int) -> Entity:
+    return Entity(
+        f"error/{axis}",
+        (f"e_{axis}", f"bound_{axis}"),
+        (f"e_{symbol}", "+I", "−I"),
+        (color, BOUND_COLOR, BOUND_COLOR),
+        f"(b) {axis} error e_{symbol}, ±I(ω) [rad]",
+        (-0.3, 0.3),
+        funnel=True,
+    )
+
+
 ENTITY_TABLE: tuple[Entity, ...] = (
-    Entity(
-        "tracking/pitch",
-        ("pitch", "pitch_ref"),
-        ("θ", "θ_d"),
-        (PITCH_COLOR, REFERENCE_COLOR),
-        "(a) pitch θ vs θ_d [rad]",
-    ),
-    Entity(
-        "tracking/yaw",
-        ("yaw", "yaw_ref"),
-        ("φ", "φ_d"),
-        (YAW_COLOR, REFERENCE_COLOR),
-        "(a) yaw φ vs φ_d [rad]",
-    ),
-    Entity(
-        "error/pitch",
-        ("e_pitch", "bound_pitch"),
-        ("e_θ", "+I", "−I"),
-        (PITCH_COLOR, BOUND_COLOR, BOUND_COLOR),
-        "(b) pitch error e_θ, ±I(ω) [rad]",
-        (-0.3, 0.3),
-        funnel=True,
-    ),
-    Entity(
-        "error/yaw",
-        ("e_yaw", "bound_yaw"),
-        ("e_φ", "+I", "−I"),
-        (YAW_COLOR, BOUND_COLOR, BOUND_COLOR),
-        "(b) yaw error e_φ, ±I(ω) [rad]",
-        (-0.3, 0.3),
-        funnel=True,
-    ),
+    *(_tracking(*style) for style in AXIS_STYLES),
+    *(_error(*style) for style in AXIS_STYLES),
     Entity(
         "control/v",
         ("v_pitch", "v_yaw"),
