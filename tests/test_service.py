@@ -25,7 +25,7 @@ from test_cli import heli
 
 from heli_service.record.readback import read_run
 from heli_service.run.schema import EventKind
-from heli_service.service.telemetry import STATE_FIELDS
+from heli_service.service.protocol import STATE_FIELDS
 
 SECURE = ROOT / "config" / "zenoh" / "service-secure.json5"
 RELAXED = ROOT / "tests" / "data" / "relaxed.toml"  # deadline misses are not under test here

@@ -57,7 +57,7 @@ PasswordOpt = Annotated[
 def endpoint_of(connect: str, rig: str | None, zenoh_cfg: Path | None, user, password):
     """The endpoint the client options name (rig id checked, default rig1)."""
     from heli_service.service.client import Endpoint
-    from heli_service.service.telemetry import DEFAULT_RIG, check_rig
+    from heli_service.service.protocol import DEFAULT_RIG, check_rig
 
     return Endpoint(connect, check_rig(rig or DEFAULT_RIG), zenoh_cfg, user, password)
 
@@ -78,8 +78,8 @@ def serve(
     zenoh_cfg: ZenohConfigOpt = None,
 ) -> None:
     """Run the rig's Zenoh control service until Ctrl-C or SIGTERM."""
+    from heli_service.service.protocol import DEFAULT_ENDPOINT, DEFAULT_RIG, check_rig
     from heli_service.service.server import Service
-    from heli_service.service.telemetry import DEFAULT_ENDPOINT, DEFAULT_RIG, check_rig
 
     base = config_mod.load(config_file)
     service_cfg = base.service
@@ -243,7 +243,7 @@ def cmd(
 ) -> None:
     """Send an operator command to a running `heli serve` and print its reply."""
     from heli_service.service.client import attached_start, command
-    from heli_service.service.server import OPS
+    from heli_service.service.protocol import OPS
 
     if op not in OPS:
         raise ConfigError(f"unknown command '{op}'; use one of: {', '.join(OPS)}")

@@ -1,11 +1,11 @@
-"""Safety (DESIGN §7): the checks before a start and the supervisor of every sample."""
+"""Safety (DESIGN §7): the checks before a start, of a new reference, and of every sample."""
 
 from __future__ import annotations
 
 import math
 from collections import deque
 
-from heli_service.config import Config
+from heli_service.config import Config, ReferenceConfig
 from heli_service.errors import ConfigError, SafetyTrip
 
 MAX_SAMPLES = 3_600_000  # 1 h at 1 kHz: the in-memory result stays below ~0.7 GB
@@ -37,6 +37,32 @@ def check_start(cfg: Config) -> None:
         raise ConfigError(
             f"run.duration_s × run.rate_hz = {n} samples exceeds {MAX_SAMPLES}; shorten the run"
         )
+
+
+def reference_reach(ref: ReferenceConfig) -> tuple[float, float]:
+    """The largest |pitch|, |yaw| [rad] the reference will ask for."""
+    if ref.kind == "sine":
+        return abs(ref.pitch_offset) + abs(ref.pitch_amplitude), abs(ref.yaw_offset) + abs(
+            ref.yaw_amplitude
+        )
+    if ref.kind == "hold":
+        return abs(ref.pitch_offset), abs(ref.yaw_offset)
+    return (
+        max([abs(ref.pitch_offset), *map(abs, ref.pitch)]),
+        max([abs(ref.yaw_offset), *map(abs, ref.yaw)]),
+    )
+
+
+def check_reference(ref: ReferenceConfig, cfg: Config) -> None:
+    """Refuse a reference that leads out of 90 % of the safety envelope."""
+    pitch, yaw = reference_reach(ref)
+    pitch_max, yaw_max = 0.9 * cfg.safety.pitch_limit_rad, 0.9 * cfg.safety.yaw_limit_rad
+    if pitch > pitch_max:
+        raise ConfigError(
+            f"reference reaches pitch {pitch:.3f} rad; the limit is {pitch_max:.3f} rad"
+        )
+    if yaw > yaw_max:
+        raise ConfigError(f"reference reaches yaw {yaw:.3f} rad; the limit is {yaw_max:.3f} rad")
 
 
 class Supervisor:

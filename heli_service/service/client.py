@@ -22,17 +22,16 @@ from typing import Any
 import zenoh
 
 from heli_service.errors import EndpointUnreachable, HeliError
-from heli_service.service.telemetry import (
+from heli_service.service.protocol import (
     alive_key,
     cmd_key,
     decode_state,
     event_key,
-    open_session,
     operator_key,
     schema_key,
     state_key,
-    zenoh_config,
 )
+from heli_service.service.telemetry import open_session, zenoh_config
 
 
 class CommandError(HeliError):

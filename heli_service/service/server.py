@@ -14,10 +14,9 @@ import json
 import threading
 from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any, TypeVar
+from typing import Any
 
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from heli_service import config as config_mod
 from heli_service.config import Config, ReferenceConfig
@@ -25,93 +24,23 @@ from heli_service.errors import HeliError
 from heli_service.run.loop import RunControl, run_experiment
 from heli_service.run.plant import open_plant
 from heli_service.run.result import Event, RunResult, json_safe, new_run_info
-from heli_service.run.safety import check_start
-from heli_service.run.schema import EventKind, PlantKind, Status, Variant
-from heli_service.service.telemetry import (
-    Telemetry,
+from heli_service.run.safety import check_reference, check_start
+from heli_service.run.schema import EventKind, Status
+from heli_service.service.protocol import (
+    OPS,
+    RequestError,
+    StartRequest,
     alive_key,
     cmd_key,
-    open_session,
     operator_key,
+    parse_body,
     schema,
     schema_key,
-    zenoh_config,
 )
+from heli_service.service.telemetry import Telemetry, open_session, zenoh_config
 
-OPS = ("start", "stop", "estop", "status", "reference")
-MAX_DURATION_S = 3600.0
 POLL_S = 0.005  # how often the command thread looks for queries
 OPERATOR_LOOKUP_S = 1.0  # how long a start waits to see its operator's liveliness token
-
-
-Body = TypeVar("Body", bound=BaseModel)
-
-
-class RequestError(HeliError):
-    """A command request that cannot be carried out; its text is the error reply."""
-
-
-class _Request(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
-
-
-class StartRequest(_Request):
-    """Body of ``cmd/start``; everything optional but checked."""
-
-    plant: PlantKind = PlantKind.SIM  #: hardware as configured for the rig
-    variant: Variant = Variant.PPC
-    duration_s: Annotated[float, Field(gt=0, le=MAX_DURATION_S, allow_inf_nan=False)] = 20.0
-    reference: ReferenceConfig | None = None
-    x0: tuple[float, float, float, float] | None = None
-    seed: Annotated[int, Field(ge=0)] | None = None
-    overrides: dict[str, Any] = {}  #: any config key, dotted (``controller.k1``)
-    #: run only while the liveliness token ``heli/<rig>/alive/operator/<operator>`` lives:
-    #: when it goes (the operator's client closed, crashed or lost its link) the run e-stops
-    operator: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")] | None = None
-
-
-def parse_body(payload: bytes | None, model: type[Body]) -> Body:
-    """JSON bytes → a validated request, or a RequestError naming what is wrong."""
-    text = b"" if payload is None else payload
-    if not text.strip():
-        data: Any = {}
-    else:
-        try:
-            data = json.loads(text)
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise RequestError(f"request body is not JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise RequestError("request body must be a JSON object")
-    try:
-        return model.model_validate(data)
-    except ValidationError as exc:
-        raise RequestError(config_mod.describe(exc, noun="field")) from None
-
-
-def reference_reach(ref: ReferenceConfig) -> tuple[float, float]:
-    """The largest |pitch|, |yaw| [rad] the reference will ask for."""
-    if ref.kind == "sine":
-        return abs(ref.pitch_offset) + abs(ref.pitch_amplitude), abs(ref.yaw_offset) + abs(
-            ref.yaw_amplitude
-        )
-    if ref.kind == "hold":
-        return abs(ref.pitch_offset), abs(ref.yaw_offset)
-    return (
-        max([abs(ref.pitch_offset), *map(abs, ref.pitch)]),
-        max([abs(ref.yaw_offset), *map(abs, ref.yaw)]),
-    )
-
-
-def check_reference(ref: ReferenceConfig, cfg: Config) -> None:
-    """Refuse a reference that leads out of 90 % of the safety envelope."""
-    pitch, yaw = reference_reach(ref)
-    pitch_max, yaw_max = 0.9 * cfg.safety.pitch_limit_rad, 0.9 * cfg.safety.yaw_limit_rad
-    if pitch > pitch_max:
-        raise RequestError(
-            f"reference reaches pitch {pitch:.3f} rad; the limit is {pitch_max:.3f} rad"
-        )
-    if yaw > yaw_max:
-        raise RequestError(f"reference reaches yaw {yaw:.3f} rad; the limit is {yaw_max:.3f} rad")
 
 
 class Service:
@@ -221,7 +150,7 @@ class Service:
             if op not in OPS:
                 raise RequestError(f"unknown command '{op}'; commands: {', '.join(OPS)}")
             reply = getattr(self, f"_cmd_{op}")(payload)
-        except RequestError as exc:
+        except HeliError as exc:
             query.reply_err(json.dumps({"error": str(exc)}))
             return
         except Exception as exc:  # a bug must not take the service down

@@ -1,19 +1,6 @@
-"""Live telemetry over Eclipse Zenoh (DESIGN §5): keys, the state layout, the publishing tap.
+"""Live telemetry over Eclipse Zenoh (DESIGN §5): sessions and the publishing tap.
 
-Keys, for a rig id ``<rig>``::
-
-    heli/<rig>/state            every control sample, binary (layout below)
-    heli/<rig>/event/<kind>     JSON: run_started, run_stopped, funnel, saturation, fault, estop
-    heli/<rig>/cmd/<op>         queryables of the service: start, stop, estop, status, reference
-    heli/<rig>/schema/state     queryable: the state layout as JSON
-    heli/<rig>/alive/service    liveliness token of the service
-    heli/<rig>/alive/operator/<id>  liveliness token of an attached operator (``cmd start --attach``)
-
-State layout ``heli.state.v2``: one little-endian C struct per sample, ``struct`` format
-:data:`STATE_STRUCT` (an unsigned 64-bit ``step`` then float64s), fields in the order of
-:data:`STATE_FIELDS`, units as in :mod:`heli_service.run.schema`. The encoding of every sample
-is ``application/octet-stream;heli.state.v2`` and its attachment is the run id (UTF-8), so a
-subscriber in any language can decode it: 8 + 8·(n−1) bytes, no padding.
+Keys and the state layout are in :mod:`heli_service.service.protocol`.
 
 Samples are put with congestion control DROP: a slow subscriber loses samples, the control
 loop never waits for it.
@@ -25,7 +12,6 @@ import json
 import re
 import struct
 import time
-from collections.abc import Mapping
 from operator import itemgetter
 from pathlib import Path
 from typing import Any
@@ -35,69 +21,19 @@ import zenoh
 
 from heli_service.errors import ConfigError, EndpointUnreachable
 from heli_service.run.result import Event, json_safe
-from heli_service.run.schema import COLUMN, NAMES
-
-SCHEMA_NAME = "heli.state.v2"  #: v2: axis suffixes _pitch / _yaw throughout (v_p → v_pitch)
-#: Every signal but ``period_s`` (a subscriber measures its own arrival times).
-STATE_FIELDS: tuple[str, ...] = tuple(name for name in NAMES if name != "period_s")
-STATE_STRUCT = "<Q" + "d" * (len(STATE_FIELDS) - 1)
-STATE_SIZE = struct.calcsize(STATE_STRUCT)
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
-DEFAULT_RIG = "rig1"
-
-
-def schema() -> dict[str, Any]:
-    """The served description of the state layout."""
-    return {"name": SCHEMA_NAME, "struct": STATE_STRUCT, "fields": list(STATE_FIELDS)}
-
-
-def state_key(rig: str) -> str:
-    """Key of the per-sample state."""
-    return f"heli/{rig}/state"
-
-
-def event_key(rig: str, kind: str) -> str:
-    """Key of one kind of event."""
-    return f"heli/{rig}/event/{kind}"
-
-
-def cmd_key(rig: str, op: str) -> str:
-    """Key of one operator command (a queryable)."""
-    return f"heli/{rig}/cmd/{op}"
-
-
-def schema_key(rig: str) -> str:
-    """Key of the served state layout."""
-    return f"heli/{rig}/schema/state"
-
-
-def alive_key(rig: str, service: str = "service") -> str:
-    """Key of a liveliness token."""
-    return f"heli/{rig}/alive/{service}"
+from heli_service.run.schema import COLUMN
+from heli_service.service.protocol import (
+    SCHEMA_NAME,
+    STATE_FIELDS,
+    STATE_STRUCT,
+    event_key,
+    state_key,
+)
 
 
 def state_encoding() -> zenoh.Encoding:
     """``application/octet-stream`` with the layout's name as schema."""
     return zenoh.Encoding.APPLICATION_OCTET_STREAM.with_schema(SCHEMA_NAME)
-
-
-def decode_state(payload: bytes, layout: Mapping[str, Any] | None = None) -> dict[str, float]:
-    """One sample as ``{field: value}``, decoded with ``layout`` (the served schema)."""
-    layout = layout or schema()
-    values = struct.unpack(layout["struct"], payload)
-    return dict(zip(layout["fields"], values, strict=True))
-
-
-def operator_key(rig: str, operator: str) -> str:
-    """Liveliness token of an attached operator: a run started with it stops when it goes."""
-    return f"heli/{rig}/alive/operator/{operator}"
-
-
-def check_rig(rig: str) -> str:
-    """A rig id is one key-expression chunk: letters, digits, '_' and '-'."""
-    if not rig or any(not (c.isalnum() or c in "_-") for c in rig):
-        raise ConfigError(f"rig id {rig!r} must be letters, digits, '_' or '-'")
-    return rig
 
 
 # -- sessions -----------------------------------------------------------------------------------
