@@ -14,13 +14,21 @@ State layout ``heli.state.v2``: one little-endian C struct per sample, ``struct`
 :data:`STATE_FIELDS`, units as in :mod:`heli_service.run.schema`. The encoding of every sample
 is ``application/octet-stream;heli.state.v2`` and its attachment is the run id (UTF-8), so a
 subscriber in any language can decode it: 8 + 8·(n−1) bytes, no padding.
+
+Commands (:class:`Op`) carry a JSON body (:class:`StartRequest`, a reference config) and get
+a JSON reply: :class:`Started`, :class:`Stopped`, :class:`ReferenceSet`, :class:`StatusReply`,
+or an error reply ``{"error": "<one line>"}``. Events are JSON (:class:`EventMessage`). The
+service builds these types and the clients parse them: neither side spells a field twice.
 """
 
 from __future__ import annotations
 
 import json
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from operator import itemgetter
 from typing import Annotated, Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -28,7 +36,8 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from heli_service import config as config_mod
 from heli_service.config import ReferenceConfig
 from heli_service.errors import ConfigError, HeliError
-from heli_service.run.schema import NAMES, PlantKind, Variant
+from heli_service.run.result import Event, json_safe
+from heli_service.run.schema import COLUMN, NAMES, EventKind, PlantKind, Status, Variant
 
 SCHEMA_NAME = "heli.state.v2"  #: v2: axis suffixes _pitch / _yaw throughout (v_p → v_pitch)
 #: Every signal but ``period_s`` (a subscriber measures its own arrival times).
@@ -38,8 +47,36 @@ STATE_SIZE = struct.calcsize(STATE_STRUCT)
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_RIG = "rig1"
 
-OPS = ("start", "stop", "estop", "status", "reference")
 MAX_DURATION_S = 3600.0
+
+
+class Op(StrEnum):
+    """An operator command: the last chunk of ``heli/<rig>/cmd/<op>``."""
+
+    START = "start"
+    STOP = "stop"
+    ESTOP = "estop"
+    STATUS = "status"
+    REFERENCE = "reference"
+
+    @classmethod
+    def parse(cls, text: str) -> Op:
+        """The op named ``text``, or a RequestError listing the ops."""
+        try:
+            return cls(text)
+        except ValueError:
+            raise RequestError(f"unknown command '{text}'; commands: {', '.join(OPS)}") from None
+
+
+OPS: tuple[Op, ...] = tuple(Op)
+
+
+class ServiceState(StrEnum):
+    """What the service is doing: nothing, opening a run's plant and taps, or running it."""
+
+    IDLE = "idle"
+    STARTING = "starting"
+    RUNNING = "running"
 
 
 def schema() -> dict[str, Any]:
@@ -52,12 +89,12 @@ def state_key(rig: str) -> str:
     return f"heli/{rig}/state"
 
 
-def event_key(rig: str, kind: str) -> str:
+def event_key(rig: str, kind: EventKind | str) -> str:
     """Key of one kind of event."""
     return f"heli/{rig}/event/{kind}"
 
 
-def cmd_key(rig: str, op: str) -> str:
+def cmd_key(rig: str, op: Op | str) -> str:
     """Key of one operator command (a queryable)."""
     return f"heli/{rig}/cmd/{op}"
 
@@ -70,6 +107,19 @@ def schema_key(rig: str) -> str:
 def alive_key(rig: str, service: str = "service") -> str:
     """Key of a liveliness token."""
     return f"heli/{rig}/alive/{service}"
+
+
+def state_packer() -> Callable[[Sequence[float]], bytes]:
+    """A packer of one loop row (columns of :data:`~heli_service.run.schema.NAMES`) into the
+    state struct; it runs on the control thread, every sample."""
+    pick = itemgetter(*(COLUMN[name] for name in STATE_FIELDS))
+    pack = struct.Struct(STATE_STRUCT).pack
+
+    def packed(row: Sequence[float]) -> bytes:
+        values = pick(row)
+        return pack(int(values[0]), *values[1:])
+
+    return packed
 
 
 def decode_state(payload: bytes, layout: Mapping[str, Any] | None = None) -> dict[str, float]:
@@ -133,3 +183,232 @@ def parse_body(payload: bytes | None, model: type[Body]) -> Body:
         return model.model_validate(data)
     except ValidationError as exc:
         raise RequestError(config_mod.describe(exc, noun="field")) from None
+
+
+#: The body of ``cmd/reference``: a reference config, checked like ``[reference]``.
+ReferenceRequest = ReferenceConfig
+
+
+# -- replies --------------------------------------------------------------------------------
+def error_body(message: str) -> str:
+    """The payload of an error reply: ``{"error": message}``."""
+    return json.dumps({"error": message})
+
+
+def error_message(text: str) -> str:
+    """The message of an error reply (the text itself if it is not one)."""
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError:
+        return text
+    return str(data["error"]) if isinstance(data, dict) and "error" in data else text
+
+
+@dataclass(frozen=True)
+class LastRun:
+    """How the service's last run ended: :meth:`RunResult.summary` and the loop statistics."""
+
+    run_id: str
+    status: Status
+    reason: str
+    samples: int
+    deadline_misses: int
+    wall_s: float
+    recording: str | None
+    loop: dict[str, float | int] = field(default_factory=dict)  #: lateness, put cost
+
+    @classmethod
+    def of(cls, summary: Mapping[str, Any], loop: Mapping[str, float | int]) -> LastRun:
+        """From a run's :meth:`~heli_service.run.result.RunResult.summary`."""
+        return cls.from_json({**summary, "loop": dict(loop)})
+
+    def to_json(self) -> dict[str, Any]:
+        """``{run_id, status, reason, samples, deadline_misses, wall_s, recording, loop}``."""
+        return json_safe(
+            {
+                "run_id": self.run_id,
+                "status": str(self.status),
+                "reason": self.reason,
+                "samples": self.samples,
+                "deadline_misses": self.deadline_misses,
+                "wall_s": self.wall_s,
+                "recording": self.recording,
+                "loop": dict(self.loop),
+            }
+        )
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> LastRun:
+        """The inverse of :meth:`to_json`."""
+        return cls(
+            str(data["run_id"]),
+            Status(data["status"]),
+            str(data.get("reason") or ""),
+            int(data["samples"]),
+            int(data["deadline_misses"]),
+            float(data.get("wall_s") or 0.0),
+            data.get("recording"),
+            dict(data.get("loop") or {}),
+        )
+
+
+def last_run_body(last: LastRun | None) -> dict[str, Any]:
+    """``{last_run: ...}``: how a run ended, as the replies (and ``cmd start --attach``) show it."""
+    return {"last_run": None if last is None else last.to_json()}
+
+
+def _last_run(data: Mapping[str, Any]) -> LastRun | None:
+    last = data.get("last_run")
+    return None if last is None else LastRun.from_json(last)
+
+
+@dataclass(frozen=True)
+class Started:
+    """Reply to ``start``: the run's id, its recording and its duration."""
+
+    run_id: str
+    recording: str
+    duration_s: float
+
+    def to_json(self) -> dict[str, Any]:
+        """``{started: <run id>, recording, duration_s}``."""
+        return {"started": self.run_id, "recording": self.recording, "duration_s": self.duration_s}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Started:
+        """The inverse of :meth:`to_json`."""
+        return cls(str(data["started"]), str(data["recording"]), float(data["duration_s"]))
+
+
+@dataclass(frozen=True)
+class Stopped:
+    """Reply to ``stop`` and ``estop``, once the run has ended: how it ended."""
+
+    run_id: str
+    last_run: LastRun | None
+    estop: bool = False
+
+    @property
+    def _verb(self) -> str:
+        return str(Status.ESTOPPED if self.estop else Status.STOPPED)
+
+    def to_json(self) -> dict[str, Any]:
+        """``{stopped: <run id>, last_run}`` (``estopped`` for an e-stop)."""
+        return {self._verb: self.run_id, **last_run_body(self.last_run)}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> Stopped:
+        """The inverse of :meth:`to_json`."""
+        estop = str(Status.ESTOPPED) in data
+        run_id = data[str(Status.ESTOPPED if estop else Status.STOPPED)]
+        return cls(str(run_id), _last_run(data), estop)
+
+
+@dataclass(frozen=True)
+class ReferenceSet:
+    """Reply to ``reference``: the reference the run follows from its next sample."""
+
+    reference: ReferenceConfig
+
+    def to_json(self) -> dict[str, Any]:
+        """``{reference: {...}}``."""
+        return {"reference": self.reference.model_dump()}
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> ReferenceSet:
+        """The inverse of :meth:`to_json`."""
+        return cls(ReferenceConfig.model_validate(data["reference"]))
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    """The run in progress, as ``status`` reports it."""
+
+    run_id: str
+    elapsed_s: float
+    samples: int
+    duration_s: float
+    recording: str
+    operator: str | None  #: None: the run belongs to the service
+    loop: dict[str, float | int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class StatusReply:
+    """Reply to ``status``: the service's state, its run if any, and its last run."""
+
+    rig: str
+    state: ServiceState
+    last_run: LastRun | None
+    run: RunStatus | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        """``{rig, state, last_run}`` and, during a run, the :class:`RunStatus` fields."""
+        body: dict[str, Any] = {
+            "rig": self.rig,
+            "state": str(self.state),
+            **last_run_body(self.last_run),
+        }
+        if self.run is not None:
+            run = self.run
+            body.update(
+                run_id=run.run_id,
+                elapsed_s=run.elapsed_s,
+                samples=run.samples,
+                duration_s=run.duration_s,
+                recording=run.recording,
+                operator=run.operator,
+                loop=dict(run.loop),
+            )
+        return json_safe(body)
+
+    @classmethod
+    def from_json(cls, data: Mapping[str, Any]) -> StatusReply:
+        """The inverse of :meth:`to_json`."""
+        run = None
+        if data.get("run_id"):
+            run = RunStatus(
+                str(data["run_id"]),
+                float(data.get("elapsed_s") or 0.0),
+                int(data.get("samples") or 0),
+                float(data["duration_s"]),
+                str(data["recording"]),
+                data.get("operator"),
+                dict(data.get("loop") or {}),
+            )
+        return cls(str(data["rig"]), ServiceState(data["state"]), _last_run(data), run)
+
+
+Reply = Started | Stopped | ReferenceSet | StatusReply
+
+#: The reply type of each op (what a client parses an ``ok`` reply as).
+REPLIES: dict[Op, Callable[[Mapping[str, Any]], Reply]] = {
+    Op.START: Started.from_json,
+    Op.STOP: Stopped.from_json,
+    Op.ESTOP: Stopped.from_json,
+    Op.STATUS: StatusReply.from_json,
+    Op.REFERENCE: ReferenceSet.from_json,
+}
+
+
+# -- events ---------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class EventMessage:
+    """An event on ``heli/<rig>/event/<kind>``: the run's id, the event, its data inline."""
+
+    run_id: str
+    event: Event
+
+    def to_json(self) -> dict[str, Any]:
+        """``{run_id, step, time_s, kind, message, <data fields>}`` (JSON-safe)."""
+        body = {"run_id": self.run_id, **self.event.to_json()}
+        data = body.pop("data")
+        body.update({k: v for k, v in data.items() if k not in body})
+        return json_safe(body)
+
+    @classmethod
+    def from_json(cls, body: Mapping[str, Any]) -> EventMessage:
+        """The inverse of :meth:`to_json` (ValueError for an unknown kind)."""
+        fields = ("run_id", "step", "time_s", "kind", "message")
+        data = {k: v for k, v in body.items() if k not in fields}
+        return cls(str(body["run_id"]), Event.from_json({**body, "data": data}))

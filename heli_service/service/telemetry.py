@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import json
 import re
-import struct
 import time
-from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -20,14 +18,14 @@ import numpy as np
 import zenoh
 
 from heli_service.errors import ConfigError, EndpointUnreachable
-from heli_service.run.result import Event, json_safe
+from heli_service.run.result import Event
 from heli_service.run.schema import COLUMN
 from heli_service.service.protocol import (
     SCHEMA_NAME,
-    STATE_FIELDS,
-    STATE_STRUCT,
+    EventMessage,
     event_key,
     state_key,
+    state_packer,
 )
 
 
@@ -131,8 +129,7 @@ class Telemetry:
     def __init__(self, session: zenoh.Session, rig: str) -> None:
         self.session = session
         self.rig = rig
-        self._pick = itemgetter(*(COLUMN[name] for name in STATE_FIELDS))
-        self._pack = struct.Struct(STATE_STRUCT).pack
+        self._pack = state_packer()
         self._publisher = session.declare_publisher(
             state_key(rig),
             encoding=state_encoding(),
@@ -153,8 +150,7 @@ class Telemetry:
         self.samples = 0
 
     def on_sample(self, row: tuple) -> None:
-        values = self._pick(row)
-        payload = self._pack(int(values[0]), *values[1:])
+        payload = self._pack(row)
         start = time.perf_counter()
         self._publisher.put(payload, attachment=self._attachment)
         self.put_cost.add(time.perf_counter() - start)
@@ -169,14 +165,15 @@ class Telemetry:
 
     def publish_event(self, run_id: str, event: Event) -> None:
         """One event as JSON on ``heli/<rig>/event/<kind>``: its fields, and its data inline."""
-        body = {"run_id": run_id, **event.to_json()}
-        data = body.pop("data")
-        body.update({k: v for k, v in data.items() if k not in body})
         self.session.put(
             event_key(self.rig, event.kind),
-            json.dumps(json_safe(body)),
+            json.dumps(EventMessage(run_id, event).to_json()),
             encoding=zenoh.Encoding.APPLICATION_JSON,
         )
+
+    def loop_stats(self) -> dict[str, float | int]:
+        """The current run's lateness and put cost: p50 / p99 / max [s] and the sample count."""
+        return {**self.lateness.summary(), **self.put_cost.summary("put")}
 
     def close(self, result) -> None:
         pass
