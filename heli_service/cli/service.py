@@ -88,7 +88,6 @@ def serve(
     folder = recordings or Path(service_cfg.recordings or base.recording.dir)
     zenoh_file = zenoh_cfg or (Path(service_cfg.zenoh_config) if service_cfg.zenoh_config else None)
     service = Service(
-        base,
         rig=rig_id,
         listen=endpoint,
         recordings=folder,

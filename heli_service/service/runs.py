@@ -1,0 +1,342 @@
+"""The runs of one rig: start, stop, e-stop, reference and status, without any transport.
+
+:class:`RunManager` is what ``heli serve`` does with a command once Zenoh has delivered it.
+Everything it talks to is injected (the taps of a run, the operator's liveliness, the plant,
+the config, the log), so it runs the simulator in a test without a network. One run at a time;
+its lock guards the state only and is never held across I/O: a start reserves the slot under
+the lock, opens the plant and looks for its operator outside it, then publishes the run.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from drivers.base import Driver
+from heli_service.config import Config
+from heli_service.errors import HeliError
+from heli_service.run.loop import RunControl, Tap, run_experiment
+from heli_service.run.plant import open_plant
+from heli_service.run.result import Event, RunInfo, Scalar, new_run_info
+from heli_service.run.safety import check_reference, check_start
+from heli_service.run.schema import EventKind, Status
+from heli_service.service.protocol import (
+    LastRun,
+    ReferenceRequest,
+    ReferenceSet,
+    RequestError,
+    RunStatus,
+    ServiceState,
+    Started,
+    StartRequest,
+    StatusReply,
+    Stopped,
+)
+
+
+class OperatorWatch(Protocol):
+    """A watch on an operator's liveliness token, released when its run ends."""
+
+    def undeclare(self) -> None: ...
+
+
+#: ``(operator, control) → watch``: e-stops ``control`` when the operator's token goes;
+#: raises RequestError when the operator is not attached.
+WatchFactory = Callable[[str, RunControl], OperatorWatch]
+#: ``(recording path, config) → taps`` of one run (the recorder and the telemetry).
+TapsFactory = Callable[[Path, Config], Sequence[Tap]]
+
+
+@dataclass
+class CurrentRun:
+    """The run that holds the rig's slot, from its reservation to its end."""
+
+    info: RunInfo
+    control: RunControl
+    recording: Path
+    operator: str | None  #: None: the run belongs to the service
+    launched: bool = False  #: its plant is open and its thread started
+    ended: threading.Event = field(default_factory=threading.Event)
+
+    @property
+    def run_id(self) -> str:
+        return self.info.run_id
+
+    @property
+    def config(self) -> Config:
+        return self.info.config
+
+
+@dataclass
+class RigState:
+    """What the manager's lock guards."""
+
+    current: CurrentRun | None = None
+    last: LastRun | None = None
+    closing: bool = False
+
+
+def start_overrides(request: StartRequest) -> dict[str, Any]:
+    """The config overrides a start request stands for (a service run is always real time)."""
+    overrides: dict[str, Any] = dict(request.overrides)
+    overrides.update(
+        {
+            "run.global_ppc": request.variant == "ppc",
+            "run.duration_s": request.duration_s,
+            "run.realtime": True,
+            "plant.kind": request.plant,
+        }
+    )
+    if request.x0 is not None:
+        overrides["run.x0"] = list(request.x0)
+    if request.seed is not None:
+        overrides["run.seed"] = request.seed
+    if request.reference is not None:
+        overrides["reference"] = request.reference.model_dump()
+    return overrides
+
+
+def _refused(exc: HeliError) -> RequestError:
+    return exc if isinstance(exc, RequestError) else RequestError(str(exc))
+
+
+def _ignore(*_args: object) -> None:
+    pass
+
+
+class RunManager:
+    """The runs of rig ``rig``; every method answers with a reply or raises RequestError."""
+
+    def __init__(
+        self,
+        rig: str,
+        *,
+        recordings: Path,
+        load_config: Callable[[dict[str, Any]], Config],
+        taps: TapsFactory,
+        watch_operator: WatchFactory | None = None,
+        plant: Callable[[Config], Driver] = open_plant,
+        loop_stats: Callable[[], Mapping[str, float | int]] = dict,
+        publish: Callable[[str, Event], None] = _ignore,
+        log: Callable[[str], None] = _ignore,
+    ) -> None:
+        self.rig = rig
+        self.recordings = recordings
+        self._load_config = load_config
+        self._taps = taps
+        self._watch_operator = watch_operator
+        self._open_plant = plant
+        self._loop_stats = loop_stats  #: the telemetry's lateness and put cost of the run
+        self._publish = publish  #: an event no tap could tell (a run that raised)
+        self._log = log  #: one line per run transition
+        self._lock = threading.Lock()
+        self._state = RigState()
+        self._threads: list[threading.Thread] = []
+
+    # -- start --------------------------------------------------------------------------------
+    def start(self, request: StartRequest) -> Started:
+        """Check the request, reserve the rig, open the plant, and start the run's thread."""
+        try:
+            cfg = self._load_config(start_overrides(request))
+            check_reference(cfg.reference, cfg)
+            check_start(cfg)
+        except HeliError as exc:
+            raise _refused(exc) from None
+        run = self._reserve(cfg, request.operator)
+        try:  # I/O, outside the lock: a serial handshake takes up to 2 s
+            driver = self._open_plant(cfg)
+        except HeliError as exc:
+            self._release(run)
+            raise _refused(exc) from None
+        except BaseException:
+            self._release(run)
+            raise
+        watch: OperatorWatch | None = None
+        try:
+            watch = self._watch(request.operator, run.control)  # up to a second
+            self._launch(run, driver, watch)
+        except BaseException:
+            if watch is not None:
+                watch.undeclare()
+            driver.close()
+            self._release(run)
+            raise
+        return Started(run.run_id, str(run.recording), cfg.run.duration_s)
+
+    def _reserve(self, cfg: Config, operator: str | None) -> CurrentRun:
+        info = new_run_info(cfg, str(cfg.plant.kind))
+        with self._lock:
+            state = self._state
+            if state.current is not None:
+                raise RequestError(f"a run is in progress ({state.current.run_id}); stop it first")
+            if state.closing:
+                raise RequestError("the service is shutting down")
+            run = CurrentRun(info, RunControl(), self.recordings / f"{info.run_id}.rrd", operator)
+            state.current = run
+        return run
+
+    def _release(self, run: CurrentRun) -> None:
+        """Give the slot back after a start that failed."""
+        with self._lock:
+            if self._state.current is run:
+                self._state.current = None
+        run.ended.set()
+
+    def _watch(self, operator: str | None, control: RunControl) -> OperatorWatch | None:
+        if operator is None:
+            return None
+        if self._watch_operator is None:
+            raise RequestError("this service cannot watch operators; start without 'operator'")
+        return self._watch_operator(operator, control)
+
+    def _launch(self, run: CurrentRun, driver: Driver, watch: OperatorWatch | None) -> None:
+        thread = threading.Thread(
+            target=self._run, args=(run, driver, watch), name="heli-run", daemon=True
+        )
+        with self._lock:
+            if self._state.closing:
+                raise RequestError("the service is shutting down")
+            run.launched = True
+            self._threads = [t for t in self._threads if t.is_alive()] + [thread]
+        thread.start()
+
+    # -- the run's thread ---------------------------------------------------------------------
+    def _run(self, run: CurrentRun, driver: Driver, watch: OperatorWatch | None) -> None:
+        cfg, info = run.config, run.info
+        self._log(
+            f"run {info.run_id} started: {info.variant} on {info.plant_kind}, "
+            f"{cfg.run.duration_s:g} s at {cfg.run.rate_hz:g} Hz"
+            + (f", attached to {run.operator}" if run.operator is not None else "")
+        )
+        began = time.monotonic()
+        try:
+            result = run_experiment(
+                cfg,
+                driver=driver,
+                taps=self._taps(run.recording, cfg),
+                control=run.control,
+                info=info,
+                notice=lambda line: self._log(f"run {info.run_id}: {line}"),
+            )
+            last = LastRun.of(result.summary(), self._loop_stats())
+        except Exception as exc:  # reported in status; the service goes on
+            last = self._failed(run, f"{type(exc).__name__}: {exc}", time.monotonic() - began)
+        finally:
+            driver.close()
+            if watch is not None:
+                watch.undeclare()
+        with self._lock:
+            self._state.last = last
+            self._state.current = None
+        self._log(ended_line(last))
+        run.ended.set()
+
+    def _failed(self, run: CurrentRun, error: str, wall_s: float) -> LastRun:
+        """The last run of a loop that raised; monitors hear of it from here."""
+        last = LastRun(
+            run.run_id, Status.FAILED, error, 0, 0, wall_s, None, dict(self._loop_stats())
+        )
+        fields: dict[str, Scalar] = {
+            "status": str(last.status),
+            "reason": error,
+            "samples": 0,
+            "deadline_misses": 0,
+        }
+        self._publish(
+            run.run_id,
+            Event(
+                0, 0.0, EventKind.RUN_STOPPED, f"run {run.run_id} ended: failed ({error})", fields
+            ),
+        )
+        return last
+
+    # -- commands during a run ----------------------------------------------------------------
+    def _current(self) -> CurrentRun:
+        """The run holding the slot (the lock is held); RequestError if there is none."""
+        run = self._state.current
+        if run is None:
+            raise RequestError("no run in progress")
+        return run
+
+    def stop(self, *, estop: bool = False) -> Stopped:
+        """Stop (or e-stop) the run and answer once it has ended."""
+        with self._lock:
+            run = self._current()
+            if estop:
+                run.control.estop("e-stop command")
+            else:
+                run.control.stop("stop command")
+        run.ended.wait()  # outside the lock: the run's thread takes it to finish
+        with self._lock:
+            last = self._state.last
+        return Stopped(run.run_id, last if last and last.run_id == run.run_id else None, estop)
+
+    def estop(self) -> Stopped:
+        """E-stop the run (0 V from the next sample) and answer once it has ended."""
+        return self.stop(estop=True)
+
+    def reference(self, ref: ReferenceRequest) -> ReferenceSet:
+        """Switch the run to ``ref``, checked against the running run's limits."""
+        with self._lock:
+            run = self._current()
+        try:  # a start may have narrowed the envelope: its config, not the base one
+            check_reference(ref, run.config)
+        except HeliError as exc:
+            raise _refused(exc) from None
+        run.control.set_reference(ref.build())
+        return ReferenceSet(ref)
+
+    def status(self) -> StatusReply:
+        """The rig's state, its run if any, and how the last run ended."""
+        with self._lock:
+            run, last = self._state.current, self._state.last
+        if run is None:
+            return StatusReply(self.rig, ServiceState.IDLE, last)
+        control = run.control
+        running = run.launched and control.samples_done > 0
+        return StatusReply(
+            self.rig,
+            ServiceState.RUNNING if running else ServiceState.STARTING,
+            last,
+            RunStatus(
+                run.run_id,
+                control.time_s,
+                control.samples_done,
+                run.config.run.duration_s,
+                str(run.recording),
+                run.operator,
+                dict(self._loop_stats()) if run.launched else {},
+            ),
+        )
+
+    # -- life cycle ---------------------------------------------------------------------------
+    def close(self, reason: str = "service shutting down") -> None:
+        """Refuse new starts and stop the run (its recording closed whole); see :meth:`join`."""
+        with self._lock:
+            self._state.closing = True
+            if self._state.current is not None:
+                self._state.current.control.stop(reason)
+
+    def join(self) -> None:
+        """Wait until no run is in progress (the run's thread has finished)."""
+        with self._lock:
+            run = self._state.current
+            threads = list(self._threads)
+        if run is not None:
+            run.ended.wait()
+        for thread in threads:
+            thread.join()
+
+
+def ended_line(last: LastRun) -> str:
+    """The log line of a run's end: status, reason, samples, misses and recording."""
+    return (
+        f"run {last.run_id} {last.status}"
+        + (f" ({last.reason})" if last.reason else "")
+        + f": {last.samples} samples, {last.deadline_misses} deadline misses"
+        + (f", recording {last.recording}" if last.recording else ", no recording")
+    )
