@@ -25,15 +25,23 @@ from heli_service.cli.common import (
     stop_on_signals,
 )
 from heli_service.errors import ConfigError
+from heli_service.service.protocol import (
+    DEFAULT_ENDPOINT,
+    DEFAULT_RIG,
+    OPS,
+    Op,
+    check_rig,
+    last_run_body,
+)
 
 # -- the Zenoh service and its clients ------------------------------------------------------
-RigOpt = Annotated[str | None, typer.Option("--rig", help="Rig id (default rig1).")]
+RigOpt = Annotated[str | None, typer.Option("--rig", help=f"Rig id (default {DEFAULT_RIG}).")]
 
 
 ConnectOpt = Annotated[
     str,
     typer.Option(
-        "--connect", help="Endpoint of the service or router (default tcp/127.0.0.1:7447)."
+        "--connect", help=f"Endpoint of the service or router (default {DEFAULT_ENDPOINT})."
     ),
 ]
 
@@ -55,9 +63,8 @@ PasswordOpt = Annotated[
 
 
 def endpoint_of(connect: str, rig: str | None, zenoh_cfg: Path | None, user, password):
-    """The endpoint the client options name (rig id checked, default rig1)."""
+    """The endpoint the client options name (rig id checked, default :data:`DEFAULT_RIG`)."""
     from heli_service.service.client import Endpoint
-    from heli_service.service.protocol import DEFAULT_RIG, check_rig
 
     return Endpoint(connect, check_rig(rig or DEFAULT_RIG), zenoh_cfg, user, password)
 
@@ -65,7 +72,7 @@ def endpoint_of(connect: str, rig: str | None, zenoh_cfg: Path | None, user, pas
 def serve(
     rig: RigOpt = None,
     listen: Annotated[
-        str | None, typer.Option(help="Endpoint to listen on (default tcp/127.0.0.1:7447).")
+        str | None, typer.Option(help=f"Endpoint to listen on (default {DEFAULT_ENDPOINT}).")
     ] = None,
     recordings: Annotated[
         Path | None, typer.Option(help="Folder for the recordings (default recordings/).")
@@ -78,7 +85,6 @@ def serve(
     zenoh_cfg: ZenohConfigOpt = None,
 ) -> None:
     """Run the rig's Zenoh control service until Ctrl-C or SIGTERM."""
-    from heli_service.service.protocol import DEFAULT_ENDPOINT, DEFAULT_RIG, check_rig
     from heli_service.service.server import Service
 
     base = config_mod.load(config_file)
@@ -96,6 +102,14 @@ def serve(
         config_file=config_file,
         log=lambda line: print(f"heli serve: {line}", flush=True),
     )
+    _serve_until_signalled(
+        service, f"heli serve: rig {rig_id} on {endpoint}, recordings in {folder} (Ctrl-C to stop)"
+    )
+    out.print("heli serve: stopped")
+
+
+def _serve_until_signalled(service, banner: str) -> None:
+    """``service.serve()`` on a thread, the main thread free for SIGINT / SIGTERM (shutdown)."""
 
     def handle(signum: int, _frame: object) -> None:
         service.shutdown(f"{signal.Signals(signum).name} received")
@@ -115,20 +129,17 @@ def serve(
     thread.start()
     service.ready.wait()
     if not failure:
-        out.print(
-            f"heli serve: rig {rig_id} on {endpoint}, recordings in {folder} (Ctrl-C to stop)"
-        )
+        out.print(banner)
     while thread.is_alive():
         thread.join(0.2)  # the main thread stays free for signals
     if failure:
         raise failure[0]
-    out.print("heli serve: stopped")
 
 
 def router(
     listen: Annotated[
         str, typer.Option(help="Endpoint to listen on, e.g. tcp/0.0.0.0:7447 for the lab.")
-    ] = "tcp/127.0.0.1:7447",
+    ] = DEFAULT_ENDPOINT,
     zenoh_cfg: ZenohConfigOpt = None,
 ) -> None:
     """A Zenoh router: every `heli serve --connect` joins it, clients reach every rig through it."""
@@ -144,7 +155,7 @@ def router(
 
 
 def rigs(
-    connect: ConnectOpt = "tcp/127.0.0.1:7447",
+    connect: ConnectOpt = DEFAULT_ENDPOINT,
     zenoh_cfg: ZenohConfigOpt = None,
     user: UserOpt = None,
     password: PasswordOpt = None,
@@ -162,7 +173,7 @@ def rigs(
 
 def monitor(
     rig: RigOpt = None,
-    connect: ConnectOpt = "tcp/127.0.0.1:7447",
+    connect: ConnectOpt = DEFAULT_ENDPOINT,
     zenoh_cfg: ZenohConfigOpt = None,
     user: UserOpt = None,
     password: PasswordOpt = None,
@@ -182,27 +193,7 @@ def monitor(
 
     endpoint = endpoint_of(connect, rig, zenoh_cfg, user, password)
     if as_json:
-
-        def emit(values, stats) -> None:
-            strict = {
-                k: v if not isinstance(v, float) or math.isfinite(v) else None
-                for k, v in values.items()
-            }  # JSON has no ∞: a funnel start's bound is null
-            sys.stdout.write(json.dumps(strict) + "\n")
-
-        def ready() -> None:
-            print(f"monitor: subscribed to heli/{endpoint.rig}/state", file=sys.stderr, flush=True)
-
-        def state(stats) -> None:
-            print(f"monitor: {stats.describe(endpoint.rig)}", file=sys.stderr, flush=True)
-
-        try:
-            run_monitor(
-                endpoint, emit, count=count, timeout_s=timeout, on_ready=ready, on_state=state
-            )
-        except KeyboardInterrupt:
-            pass
-        sys.stdout.flush()
+        _monitor_json(endpoint, count, timeout)
         return
     view = LiveView(endpoint.rig, console=out)
     with view:
@@ -220,14 +211,39 @@ def monitor(
     out.print(f"{stats.received} samples received, {stats.gaps} gaps ({stats.missing} missing)")
 
 
+def _monitor_json(endpoint, count: int | None, timeout: float | None) -> None:
+    """Samples as JSON lines on stdout, the run's state changes as lines on stderr."""
+    from heli_service.service.client import monitor as run_monitor
+    from heli_service.service.protocol import state_key
+
+    def emit(values, stats) -> None:
+        strict = {
+            k: v if not isinstance(v, float) or math.isfinite(v) else None
+            for k, v in values.items()
+        }  # JSON has no ∞: a funnel start's bound is null
+        sys.stdout.write(json.dumps(strict) + "\n")
+
+    def ready() -> None:
+        print(f"monitor: subscribed to {state_key(endpoint.rig)}", file=sys.stderr, flush=True)
+
+    def state(stats) -> None:
+        print(f"monitor: {stats.describe(endpoint.rig)}", file=sys.stderr, flush=True)
+
+    try:
+        run_monitor(endpoint, emit, count=count, timeout_s=timeout, on_ready=ready, on_state=state)
+    except KeyboardInterrupt:
+        pass
+    sys.stdout.flush()
+
+
 def cmd(
-    op: Annotated[str, typer.Argument(help="start | stop | estop | status | reference")],
+    op: Annotated[str, typer.Argument(help=" | ".join(OPS))],
     body: Annotated[str | None, typer.Option(help="JSON request body.")] = None,
     duration: DurationOpt = None,
     variant: Annotated[str | None, typer.Option(help="start: ppc or no_ppc.")] = None,
     x0: X0Opt = None,
     rig: RigOpt = None,
-    connect: ConnectOpt = "tcp/127.0.0.1:7447",
+    connect: ConnectOpt = DEFAULT_ENDPOINT,
     zenoh_cfg: ZenohConfigOpt = None,
     user: UserOpt = None,
     password: PasswordOpt = None,
@@ -241,11 +257,26 @@ def cmd(
     ] = False,
 ) -> None:
     """Send an operator command to a running `heli serve` and print its reply."""
-    from heli_service.service.client import attached_start, command
-    from heli_service.service.protocol import OPS
+    from heli_service.service.client import command
 
     if op not in OPS:
         raise ConfigError(f"unknown command '{op}'; use one of: {', '.join(OPS)}")
+    data = _request_body(body, duration, variant, x0)
+    endpoint = endpoint_of(connect, rig, zenoh_cfg, user, password)
+    if attach:
+        if op != Op.START:
+            raise ConfigError(f"--attach goes with `heli cmd {Op.START}` only")
+        _attached(endpoint, data, timeout)
+        return
+    with_body = data or op in (Op.START, Op.REFERENCE)
+    reply = command(endpoint, Op(op), data if with_body else None, timeout)
+    out.print_json(json.dumps(reply.to_json()))
+
+
+def _request_body(
+    body: str | None, duration: float | None, variant: str | None, x0: str | None
+) -> dict[str, Any]:
+    """The JSON body of a command: --body, with --duration, --variant and --x0 on top."""
     data: dict[str, Any] = {}
     if body is not None:
         try:
@@ -260,20 +291,20 @@ def cmd(
         data["variant"] = variant
     if x0 is not None:
         data["x0"] = list(parse_x0(x0))
-    endpoint = endpoint_of(connect, rig, zenoh_cfg, user, password)
-    if attach:
-        if op != "start":
-            raise ConfigError("--attach goes with `heli cmd start` only")
+    return data
 
-        def started(reply: Any) -> None:
-            out.print_json(json.dumps(reply))
-            err.print("attached: Ctrl-C stops the run; if this client dies, the run e-stops")
 
-        last = attached_start(endpoint, data, timeout, on_started=started)
-        out.print_json(json.dumps({"last_run": last}))
-        if last.get("status") not in ("completed", "stopped"):
-            say_error(f"run ended: {last.get('status')}: {last.get('reason')}")
-            raise typer.Exit(EXIT_RUN_FAILED)
-        return
-    reply = command(endpoint, op, data if (data or op in ("start", "reference")) else None, timeout)
-    out.print_json(json.dumps(reply))
+def _attached(endpoint, data: dict[str, Any], timeout: float) -> None:
+    """``cmd start --attach``: stay with the run; exit non-zero unless it ended well."""
+    from heli_service.service.client import attached_start
+
+    def started(reply) -> None:
+        out.print_json(json.dumps(reply.to_json()))
+        err.print("attached: Ctrl-C stops the run; if this client dies, the run e-stops")
+
+    last = attached_start(endpoint, data, timeout, on_started=started)
+    out.print_json(json.dumps(last_run_body(last)))
+    if last is None or not last.status.ok:
+        outcome = "unknown" if last is None else f"{last.status}: {last.reason}"
+        say_error(f"run ended: {outcome}")
+        raise typer.Exit(EXIT_RUN_FAILED)

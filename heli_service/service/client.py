@@ -16,16 +16,28 @@ from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
 from heli_service.errors import EndpointUnreachable, HeliError
+from heli_service.run.schema import EventKind, Status
 from heli_service.service.protocol import (
+    REPLIES,
+    EventMessage,
+    LastRun,
+    Op,
+    Reply,
+    ServiceState,
+    Started,
+    StatusReply,
+    Stopped,
     alive_key,
     cmd_key,
     decode_state,
+    error_message,
     event_key,
     operator_key,
     schema_key,
@@ -78,22 +90,27 @@ def query_json(session: zenoh.Session, key: str, body: Any | None, timeout_s: fl
         if reply.ok is not None:
             return json.loads(reply.ok.payload.to_string())
         assert reply.err is not None
-        text = reply.err.payload.to_string()
-        try:
-            message = json.loads(text).get("error", text)
-        except (json.JSONDecodeError, AttributeError):
-            message = text
-        raise CommandError(f"{key}: {message}")
+        raise CommandError(f"{key}: {error_message(reply.err.payload.to_string())}")
     raise CommandError(
         f"no heli service answered on {key} within {timeout_s:g} s "
         "(is `heli serve` running for this rig, and may you command it?)"
     )
 
 
-def command(endpoint: Endpoint, op: str, body: Any | None = None, timeout_s: float = 10.0) -> Any:
-    """Send one operator command; returns the service's JSON reply."""
+def ask(session: zenoh.Session, rig: str, op: Op, body: Any | None, timeout_s: float) -> Reply:
+    """One command through ``session``: the service's reply, typed (see ``protocol.REPLIES``)."""
+    key = cmd_key(rig, op)
+    data = query_json(session, key, body, timeout_s)
+    try:
+        return REPLIES[op](data)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise CommandError(f"{key}: the service's reply is not understood ({exc!r})") from None
+
+
+def command(endpoint: Endpoint, op: Op, body: Any | None = None, timeout_s: float = 10.0) -> Reply:
+    """Send one operator command; returns the service's reply."""
     with client_session(endpoint, f"heli cmd {op}") as session:
-        return query_json(session, cmd_key(endpoint.rig, op), body, timeout_s)
+        return ask(session, endpoint.rig, op, body, timeout_s)
 
 
 def operator_id() -> str:
@@ -105,39 +122,45 @@ def attached_start(
     endpoint: Endpoint,
     body: dict[str, Any],
     timeout_s: float = 10.0,
-    on_started: Callable[[Any], None] | None = None,
+    on_started: Callable[[Started], None] | None = None,
     poll_s: float = 0.5,
-) -> dict[str, Any]:
-    """Start a run that lives only as long as this client: returns the run's ``last_run``.
+) -> LastRun | None:
+    """Start a run that lives only as long as this client: returns how the run ended.
 
     Declares the liveliness token ``heli/<rig>/alive/operator/<id>`` and starts with
     ``operator: <id>``; the service e-stops the run if the token goes (this process killed,
-    its link lost). Ctrl-C sends ``stop`` and still waits for the run's outcome.
+    its link lost). Ctrl-C sends ``stop`` and still waits for the run's outcome (None if the
+    service could not tell it).
     """
     op = operator_id()
-    with client_session(endpoint, "heli cmd start --attach") as session:
+    rig = endpoint.rig
+    with client_session(endpoint, f"heli cmd {Op.START} --attach") as session:
 
-        def ask(command: str, request: Any | None = None) -> Any:
-            return query_json(session, cmd_key(endpoint.rig, command), request, timeout_s)
+        def status() -> StatusReply:
+            reply = ask(session, rig, Op.STATUS, None, timeout_s)
+            assert isinstance(reply, StatusReply)
+            return reply
 
-        token = session.liveliness().declare_token(operator_key(endpoint.rig, op))
+        token = session.liveliness().declare_token(operator_key(rig, op))
         try:
-            started = ask("start", {**body, "operator": op})
+            started = ask(session, rig, Op.START, {**body, "operator": op}, timeout_s)
+            assert isinstance(started, Started)
             if on_started is not None:
                 on_started(started)
-            run_id = started["started"]
             while True:
                 try:
-                    status = ask("status")
-                    last = status.get("last_run") or {}
-                    if status["state"] == "idle" and last.get("run_id") == run_id:
+                    now = status()
+                    last = now.last_run
+                    if now.state is ServiceState.IDLE and last and last.run_id == started.run_id:
                         return last
                     time.sleep(poll_s)
                 except KeyboardInterrupt:
                     try:
-                        return ask("stop")["last_run"]
+                        stopped = ask(session, rig, Op.STOP, None, timeout_s)
+                        assert isinstance(stopped, Stopped)
+                        return stopped.last_run
                     except CommandError:  # it ended on its own meanwhile: report that end
-                        return ask("status").get("last_run") or {}
+                        return status().last_run
         finally:
             token.undeclare()
 
@@ -155,8 +178,8 @@ def fetch_schema(session: zenoh.Session, rig: str, timeout_s: float) -> dict[str
     return query_json(session, schema_key(rig), None, timeout_s)
 
 
-#: Run states a monitor shows: the service's ``status`` states and the outcomes of a run.
-ENDED = ("completed", "stopped", "estopped", "tripped", "fault", "interrupted", "failed")
+#: How a run can end (a monitor keeps showing the outcome until the next run's samples).
+ENDED: frozenset[str] = frozenset(Status)
 
 
 @dataclass
@@ -169,7 +192,8 @@ class MonitorStats:
     run_id: str = ""
     last_step: int | None = None
     total: int = 0  #: samples of every run since the monitor started
-    state: str = "connecting"  #: connecting, waiting, idle, starting, running, or how the run ended
+    #: connecting, waiting, a :class:`ServiceState`, or how the run ended (a :class:`Status`)
+    state: str = "connecting"
     reason: str = ""  #: why it ended (or what is awaited)
     started: float = field(default_factory=time.monotonic)
     window: deque[float] = field(default_factory=deque)  #: receive times of the last second
@@ -186,7 +210,7 @@ class MonitorStats:
         if new:
             self.new_run(run_id)
         if new or self.state not in ENDED:  # samples flow: the run is on, whatever was heard
-            self.state, self.reason = "running", ""
+            self.state, self.reason = ServiceState.RUNNING, ""
         self.received += 1
         self.total += 1
         if self.last_step is not None and step > self.last_step + 1:
@@ -198,16 +222,16 @@ class MonitorStats:
         while self.window and self.window[0] < cutoff:
             self.window.popleft()
 
-    def on_event(self, event: dict[str, Any]) -> None:
+    def on_event(self, message: EventMessage) -> None:
         """Take a run event: ``run_started`` and ``run_stopped`` move the state."""
-        kind = event.get("kind")
-        if kind == "run_started":
-            if event.get("run_id") != self.run_id:
-                self.new_run(str(event.get("run_id", "")))
-            self.state, self.reason = "running", ""
-        elif kind == "run_stopped":
-            self.state = str(event.get("status", "stopped"))
-            self.reason = str(event.get("reason", ""))
+        event = message.event
+        if event.kind is EventKind.RUN_STARTED:
+            if message.run_id != self.run_id:
+                self.new_run(message.run_id)
+            self.state, self.reason = ServiceState.RUNNING, ""
+        elif event.kind is EventKind.RUN_STOPPED:
+            self.state = str(event.data.get("status", Status.STOPPED))
+            self.reason = str(event.data.get("reason", ""))
 
     @property
     def rate_hz(self) -> float:
@@ -216,7 +240,7 @@ class MonitorStats:
     def describe(self, rig: str) -> str:
         """One line: the rig's run state, with the run id and the reason where there is one."""
         text = f"{rig}: {self.state}"
-        if self.run_id and (self.state == "running" or self.state in ENDED):
+        if self.run_id and (self.state == ServiceState.RUNNING or self.state in ENDED):
             text += f" {self.run_id}"
         if self.reason:
             text += f" ({self.reason})"
@@ -246,19 +270,25 @@ def monitor(
     watch = _Watch(endpoint, on_state, timeout_s)
     with watch.connect(retry_s) as session:
         alive = session.liveliness().declare_subscriber(
-            alive_key(endpoint.rig), watch.inbound("alive"), history=True
+            alive_key(endpoint.rig), watch.inbound(Inbound.ALIVE), history=True
         )
-        events = session.declare_subscriber(event_key(endpoint.rig, "*"), watch.inbound("event"))
+        events = session.declare_subscriber(
+            event_key(endpoint.rig, "*"), watch.inbound(Inbound.EVENT)
+        )
         try:
             layout = watch.wait_for_service(session)
-            samples = session.declare_subscriber(state_key(endpoint.rig), watch.inbound("state"))
+            samples = session.declare_subscriber(
+                state_key(endpoint.rig), watch.inbound(Inbound.STATE)
+            )
             try:
                 if on_ready is not None:
                     on_ready()
-                watch.state("idle")
+                watch.state(ServiceState.IDLE)
                 # asked without waiting: a monitor the access list does not let ask gets no
                 # answer, and the events and samples tell it the state instead
-                session.get(cmd_key(endpoint.rig, "status"), watch.inbound("status"), timeout=5.0)
+                session.get(
+                    cmd_key(endpoint.rig, Op.STATUS), watch.inbound(Inbound.STATUS), timeout=5.0
+                )
                 last_seen = time.monotonic()
                 while count is None or watch.stats.total < count:
                     try:
@@ -274,7 +304,7 @@ def monitor(
                                 ) from None
                             break
                         continue
-                    if what != "state":
+                    if what is not Inbound.STATE:
                         watch.take(what, item)
                         continue
                     last_seen = time.monotonic()
@@ -292,6 +322,15 @@ def monitor(
     return watch.stats
 
 
+class Inbound(Enum):
+    """What arrived in a monitor's inbox."""
+
+    ALIVE = "alive"  #: the service's liveliness token came or went
+    EVENT = "event"  #: a run event
+    STATE = "state"  #: a sample
+    STATUS = "status"  #: the answer to ``status`` asked when the monitor joined
+
+
 class _Watch:
     """The state behind :func:`monitor`: what arrived (one inbox, filled by Zenoh's threads)
     and what the rig is doing, told to ``on_state`` once per change of its line."""
@@ -304,13 +343,13 @@ class _Watch:
     ) -> None:
         self.endpoint = endpoint
         self.stats = MonitorStats()
-        self.inbox: queue.SimpleQueue[tuple[str, Any]] = queue.SimpleQueue()
+        self.inbox: queue.SimpleQueue[tuple[Inbound, Any]] = queue.SimpleQueue()
         self._on_state = on_state
         self._shown = ""
         self._timeout_s = timeout_s
         self._give_up = None if timeout_s is None else time.monotonic() + timeout_s
 
-    def inbound(self, what: str) -> Callable[[Any], None]:
+    def inbound(self, what: Inbound) -> Callable[[Any], None]:
         """A Zenoh callback that queues what it gets, tagged ``what``."""
         return lambda item: self.inbox.put((what, item))
 
@@ -357,7 +396,7 @@ class _Watch:
         while True:
             try:
                 what, item = self.inbox.get(timeout=0.5)
-                if what == "alive" and item.kind == zenoh.SampleKind.PUT:
+                if what is Inbound.ALIVE and item.kind == zenoh.SampleKind.PUT:
                     return fetch_schema(session, endpoint.rig, 5.0)
             except queue.Empty:
                 pass
@@ -368,18 +407,22 @@ class _Watch:
                 )
             self.state("waiting", f"no service for {endpoint.rig} at {endpoint.connect} yet")
 
-    def take(self, what: str, item: Any) -> None:
+    def take(self, what: Inbound, item: Any) -> None:
         """The service came or went, answered ``status``, or published a run event."""
-        if what == "alive":
+        if what is Inbound.ALIVE:
             if item.kind == zenoh.SampleKind.DELETE:
                 self.state("waiting", f"the service at {self.endpoint.connect} went away")
             else:
-                self.state("idle")
-        elif what == "status":
-            if _status_says_running(item, self.stats) and self.stats.state == "idle":
-                self.state("running")
-        elif what == "event":
-            self.stats.on_event(json.loads(item.payload.to_bytes()))
+                self.state(ServiceState.IDLE)
+        elif what is Inbound.STATUS:
+            if _status_says_running(item, self.stats) and self.stats.state == ServiceState.IDLE:
+                self.state(ServiceState.RUNNING)
+        elif what is Inbound.EVENT:
+            try:
+                message = EventMessage.from_json(json.loads(item.payload.to_bytes()))
+            except (ValueError, KeyError, TypeError):  # a kind this monitor does not know
+                return
+            self.stats.on_event(message)
             self.changed()
 
 
@@ -387,9 +430,9 @@ def _status_says_running(reply: zenoh.Reply, stats: MonitorStats) -> bool:
     """The service's ``status`` answer as the monitor joins: True if a run is on (its id kept)."""
     if reply.ok is None:
         return False
-    status = json.loads(reply.ok.payload.to_bytes())
-    if status.get("state") in ("running", "starting") and status.get("run_id"):
-        if status["run_id"] != stats.run_id:
-            stats.new_run(status["run_id"])
+    status = StatusReply.from_json(json.loads(reply.ok.payload.to_bytes()))
+    if status.run is not None and status.state is not ServiceState.IDLE:
+        if status.run.run_id != stats.run_id:
+            stats.new_run(status.run.run_id)
         return True
     return False
