@@ -5,6 +5,8 @@ from __future__ import annotations
 import os
 import queue
 import shutil
+import socket
+import subprocess
 import sys
 import threading
 import time
@@ -25,6 +27,22 @@ def heli_exe() -> str:
     """The installed console script (the real CLI a user runs)."""
     exe = Path(sys.executable).with_name("heli")
     return str(exe) if exe.exists() else shutil.which("heli") or "heli"
+
+
+def heli(
+    *args: str, cwd: Path, env: dict[str, str], timeout: float = 120, **kw
+) -> subprocess.CompletedProcess:
+    """``heli *args`` as a user runs it, output captured."""
+    return subprocess.run(
+        [heli_exe(), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout, **kw
+    )
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 class Lines:

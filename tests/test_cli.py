@@ -5,24 +5,15 @@ from __future__ import annotations
 import json
 import os
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import heli_exe
+from conftest import heli, heli_exe
 from typer.testing import CliRunner
 
 from heli_service.cli.app import app
 
 runner = CliRunner()
-
-
-def heli(
-    *args: str, cwd: Path, env: dict[str, str], timeout: float = 120, **kw
-) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [heli_exe(), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout, **kw
-    )
 
 
 def assert_one_line_error(done: subprocess.CompletedProcess, *needles: str) -> None:

@@ -11,7 +11,6 @@ import os
 import re
 import shutil
 import signal
-import socket
 import struct
 import subprocess
 import time
@@ -20,8 +19,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from conftest import ROOT, Lines, heli_exe
-from test_cli import heli
+from conftest import ROOT, Lines, free_port, heli, heli_exe
 
 from heli_service.record.readback import read_run
 from heli_service.run.schema import EventKind
@@ -30,12 +28,6 @@ from heli_service.service.protocol import STATE_FIELDS
 SECURE = ROOT / "config" / "zenoh" / "service-secure.json5"
 RELAXED = ROOT / "tests" / "data" / "relaxed.toml"  # deadline misses are not under test here
 PASSWORDS = {"monitor": "change-me-monitor", "operator": "change-me-operator"}
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 class Server:
