@@ -1,0 +1,321 @@
+"""RunManager without a network: the simulator, an in-memory tap, real-time runs of a second.
+
+Every wait is bounded; every run is stopped or ends by itself before its test returns.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from conftest import ROOT
+
+from heli_service import config
+from heli_service.config import ReferenceConfig
+from heli_service.run.loop import RunControl
+from heli_service.run.plant import open_plant
+from heli_service.run.result import Event, RunInfo, RunResult
+from heli_service.run.schema import EventKind, Status
+from heli_service.service.protocol import (
+    RequestError,
+    ServiceState,
+    StartRequest,
+    StatusReply,
+    parse_body,
+)
+from heli_service.service.runs import RunManager
+
+RELAXED = ROOT / "tests" / "data" / "relaxed.toml"  # deadline misses are not under test here
+
+
+class MemoryTap:
+    """A loop tap that keeps what the run told it; ``at_sample(n)`` runs at every sample."""
+
+    def __init__(self, at_sample: Callable[[int], None] | None = None) -> None:
+        self.info: RunInfo | None = None
+        self.rows = 0
+        self.events: list[Event] = []
+        self.result: RunResult | None = None
+        self.at_sample = at_sample
+
+    def on_start(self, run: RunInfo) -> None:
+        self.info = run
+
+    def on_sample(self, row: tuple) -> None:
+        self.rows += 1
+        if self.at_sample is not None:
+            self.at_sample(self.rows)
+
+    def on_block(self, rows) -> None:
+        pass
+
+    def on_event(self, event: Event) -> None:
+        self.events.append(event)
+
+    def close(self, result: RunResult) -> None:
+        self.result = result
+
+
+class Liveliness:
+    """Operators' tokens in memory: a watch e-stops its run when its operator's token goes."""
+
+    def __init__(self, *present: str) -> None:
+        self.present = set(present)
+        self.watching: dict[str, RunControl] = {}
+
+    def watch(self, operator: str, control: RunControl) -> Liveliness:
+        if operator not in self.present:
+            raise RequestError(f"operator {operator!r} is not attached")
+        self.watching[operator] = control
+        return self
+
+    def drop(self, operator: str) -> None:
+        self.present.discard(operator)
+        self.watching.pop(operator).estop(f"operator link lost ({operator} is gone)")
+
+    def undeclare(self) -> None:
+        pass
+
+
+class Rig:
+    """A RunManager on the simulator, with what it logged, published and tapped."""
+
+    def __init__(self, tmp_path: Path, tap: MemoryTap | None = None, **kw) -> None:
+        self.lines: list[str] = []
+        self.published: list[tuple[str, Event]] = []
+        self.taps: list[MemoryTap] = []
+        self._tap = tap
+
+        def taps(path: Path, cfg):
+            tap = self._tap or MemoryTap()
+            self.taps.append(tap)
+            return [tap]
+
+        self.manager = RunManager(
+            "rig1",
+            recordings=tmp_path,
+            load_config=lambda overrides: config.load(RELAXED, overrides),
+            taps=taps,
+            publish=lambda run_id, event: self.published.append((run_id, event)),
+            log=self.lines.append,
+            **kw,
+        )
+
+    def wait(self, done: Callable[[StatusReply], bool], timeout_s: float = 15.0) -> StatusReply:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            status = self.manager.status()
+            if done(status):
+                return status
+            time.sleep(0.01)
+        raise AssertionError(f"not reached within {timeout_s} s: {self.manager.status()}")
+
+    def wait_running(self, samples: int = 100) -> StatusReply:
+        return self.wait(
+            lambda s: (
+                s.state is ServiceState.RUNNING and s.run is not None and s.run.samples >= samples
+            )
+        )
+
+    def wait_idle(self) -> StatusReply:
+        return self.wait(lambda s: s.state is ServiceState.IDLE and s.last_run is not None)
+
+    def close(self) -> None:
+        self.manager.close("test over")
+        self.manager.join()
+
+
+@pytest.fixture()
+def rig(tmp_path):
+    r = Rig(tmp_path)
+    yield r
+    r.close()
+
+
+def start(manager: RunManager, **body) -> str:
+    return manager.start(StartRequest(**body)).run_id
+
+
+def test_start_status_stop(rig):
+    assert rig.manager.status() == StatusReply("rig1", ServiceState.IDLE, None)
+    started = rig.manager.start(StartRequest(duration_s=10.0))
+    assert started.recording == str(rig.manager.recordings / f"{started.run_id}.rrd")
+    assert started.duration_s == 10.0
+    running = rig.wait_running()
+    assert running.run is not None and running.run.run_id == started.run_id
+    assert running.run.operator is None and running.run.duration_s == 10.0
+    stopped = rig.manager.stop()
+    assert stopped.run_id == started.run_id and not stopped.estop
+    last = stopped.last_run
+    assert last is not None and last.status is Status.STOPPED and last.reason == "stop command"
+    assert 100 <= last.samples < 10_000
+    status = rig.manager.status()
+    assert status.state is ServiceState.IDLE and status.run is None and status.last_run == last
+    tap = rig.taps[0]
+    assert tap.result is not None and tap.rows == last.samples  # the tap saw the run end
+    assert rig.lines[0].startswith(f"run {started.run_id} started: ppc on sim, 10 s at 1000 Hz")
+    assert rig.lines[-1].startswith(f"run {started.run_id} stopped (stop command): ")
+
+
+def test_a_run_completes_and_a_new_one_may_start(rig):
+    first = start(rig.manager, duration_s=0.3, variant="no_ppc")
+    last = rig.wait_idle().last_run
+    assert last is not None and last.run_id == first and last.status is Status.COMPLETED
+    assert last.samples == 300 and last.reason == ""
+    assert "-no_ppc-" in first
+    second = start(rig.manager, duration_s=0.2)
+    assert rig.wait(lambda s: s.last_run is not None and s.last_run.run_id == second)
+
+
+def test_estop_applies_0_v_and_ends_the_run(rig):
+    start(rig.manager, duration_s=10.0)
+    rig.wait_running()
+    stopped = rig.manager.estop()
+    assert stopped.estop and stopped.last_run is not None
+    assert stopped.last_run.status is Status.ESTOPPED
+    result = rig.taps[0].result
+    assert result is not None
+    assert result.column("u_pitch")[-1] == 0.0 and result.column("u_yaw")[-1] == 0.0
+    assert result.column("u_pitch")[-2] != 0.0
+    assert any(e.kind is EventKind.ESTOP for e in rig.taps[0].events)
+
+
+def test_a_second_start_is_refused_while_a_run_is_on(rig):
+    run_id = start(rig.manager, duration_s=10.0)
+    with pytest.raises(RequestError) as refused:
+        start(rig.manager, duration_s=1.0)
+    assert str(refused.value) == f"a run is in progress ({run_id}); stop it first"
+    assert rig.manager.stop().run_id == run_id
+
+
+def test_a_reference_is_checked_against_the_running_runs_limits(rig):
+    with pytest.raises(RequestError, match="^no run in progress$"):
+        rig.manager.reference(ReferenceConfig(kind="hold"))
+    start(rig.manager, duration_s=10.0, overrides={"safety.pitch_limit_rad": 0.3})
+    rig.wait_running()
+    with pytest.raises(RequestError) as refused:  # inside the base envelope, not this run's
+        rig.manager.reference(ReferenceConfig(kind="hold", pitch_offset=0.3))
+    assert str(refused.value) == "reference reaches pitch 0.300 rad; the limit is 0.270 rad"
+    ok = rig.manager.reference(ReferenceConfig(kind="hold", pitch_offset=0.25))
+    assert ok.reference.pitch_offset == 0.25
+    time.sleep(0.2)
+    result = rig.manager.stop()
+    assert result.last_run is not None and result.last_run.status is Status.STOPPED
+    run = rig.taps[0].result
+    assert run is not None and run.column("pitch_ref")[-1] == pytest.approx(0.25)
+    assert [e.kind for e in rig.taps[0].events].count(EventKind.REFERENCE) == 1
+
+
+@pytest.mark.parametrize(
+    "body, needle",
+    [
+        (b'{"duration_s": "long"}', "'duration_s'"),
+        (b'{"colour": "red"}', "unknown field 'colour'"),
+        (b"\xff not json", "not JSON"),
+        (b'{"x0": [2.0, 0, 0, 0]}', "initial pitch 2.000 rad is outside the envelope"),
+        (b'{"overrides": {"plant.params.m": -1}}', "'plant.params.m'"),
+        (b'{"reference": {"kind": "sine", "pitch_amplitude": 2.0}}', "reference reaches pitch"),
+    ],
+)
+def test_a_bad_start_is_refused_with_one_line_and_the_rig_stays_idle(rig, body, needle):
+    with pytest.raises(RequestError) as refused:
+        rig.manager.start(parse_body(body, StartRequest))
+    message = str(refused.value)
+    assert needle in message and "\n" not in message, message
+    assert rig.manager.status() == StatusReply("rig1", ServiceState.IDLE, None)
+    assert rig.taps == []  # nothing was opened
+
+
+def test_a_run_that_raises_is_reported_as_failed(tmp_path):
+    def breaks(n: int) -> None:
+        if n == 50:
+            raise RuntimeError("tap broke")
+
+    rig = Rig(tmp_path, tap=MemoryTap(breaks))
+    try:
+        run_id = start(rig.manager, duration_s=5.0)
+        last = rig.wait_idle().last_run
+    finally:
+        rig.close()
+    assert last is not None and last.run_id == run_id and last.status is Status.FAILED
+    assert last.reason == "RuntimeError: tap broke" and last.recording is None
+    assert [(r, e.kind, e.data["status"]) for r, e in rig.published] == [
+        (run_id, EventKind.RUN_STOPPED, "failed")
+    ]
+    assert rig.lines[-1] == (
+        f"run {run_id} failed (RuntimeError: tap broke): 0 samples, 0 deadline misses, no recording"
+    )
+
+
+def test_the_lock_is_not_held_while_the_plant_opens(tmp_path):
+    """A start waits in a slow plant (a serial handshake takes up to 2 s): status answers at
+    once, a second start is refused, and a stop sent meanwhile reaches the run."""
+    opening, release = threading.Event(), threading.Event()
+
+    def slow_plant(cfg):
+        opening.set()
+        assert release.wait(10.0)
+        return open_plant(cfg)
+
+    rig = Rig(tmp_path, plant=slow_plant)
+    replies: dict[str, Any] = {}
+    starter = threading.Thread(
+        target=lambda: replies.update(started=rig.manager.start(StartRequest(duration_s=10.0)))
+    )
+    starter.start()
+    try:
+        assert opening.wait(5.0)
+        began = time.monotonic()
+        status = rig.manager.status()
+        assert time.monotonic() - began < 0.1
+        assert status.state is ServiceState.STARTING and status.run is not None
+        assert status.run.samples == 0
+        with pytest.raises(RequestError, match=r"^a run is in progress \(.+\); stop it first$"):
+            start(rig.manager, duration_s=1.0)
+        stopper = threading.Thread(target=lambda: replies.update(stopped=rig.manager.stop()))
+        stopper.start()
+        time.sleep(0.1)
+        assert stopper.is_alive()  # a stop answers once the run has ended
+        release.set()
+        starter.join(10.0)
+        stopper.join(10.0)
+    finally:
+        release.set()
+        rig.close()
+    started, stopped = replies["started"], replies["stopped"]
+    assert stopped.run_id == started.run_id == status.run.run_id
+    assert stopped.last_run.status is Status.STOPPED and stopped.last_run.samples == 0
+
+
+def test_an_attached_operator_that_goes_estops_its_run(tmp_path):
+    operators = Liveliness("alice")
+    rig = Rig(tmp_path, watch_operator=operators.watch)
+    try:
+        with pytest.raises(RequestError, match="operator 'ghost' is not attached"):
+            start(rig.manager, duration_s=5.0, operator="ghost")
+        assert rig.manager.status() == StatusReply("rig1", ServiceState.IDLE, None)
+        run_id = start(rig.manager, duration_s=10.0, operator="alice")
+        running = rig.wait_running()
+        assert running.run is not None and running.run.operator == "alice"
+        operators.drop("alice")
+        last = rig.wait_idle().last_run
+    finally:
+        rig.close()
+    assert last is not None and last.run_id == run_id and last.status is Status.ESTOPPED
+    assert last.reason == "operator link lost (alice is gone)"
+    assert rig.lines[0].endswith(", attached to alice")
+
+
+def test_close_stops_the_run_and_refuses_new_starts(tmp_path):
+    rig = Rig(tmp_path)
+    start(rig.manager, duration_s=10.0)
+    rig.wait_running()
+    rig.close()
+    last = rig.manager.status().last_run
+    assert last is not None and last.status is Status.STOPPED and last.reason == "test over"
+    with pytest.raises(RequestError, match="^the service is shutting down$"):
+        start(rig.manager, duration_s=1.0)

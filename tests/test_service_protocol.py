@@ -1,0 +1,182 @@
+"""The service's protocol types: each reply and event survives JSON both ways, with the
+field names on the wire that clients (and other languages) rely on. Not the serial
+protocol: that is tests/test_protocol.py."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+from heli_service.config import ReferenceConfig
+from heli_service.run.result import Event
+from heli_service.run.schema import EventKind, Status
+from heli_service.service.protocol import (
+    OPS,
+    REPLIES,
+    EventMessage,
+    LastRun,
+    Op,
+    ReferenceSet,
+    RequestError,
+    RunStatus,
+    ServiceState,
+    Started,
+    StartRequest,
+    StatusReply,
+    Stopped,
+    alive_key,
+    cmd_key,
+    error_body,
+    error_message,
+    event_key,
+    operator_key,
+    parse_body,
+    schema_key,
+    state_key,
+)
+
+LAST = LastRun(
+    "20261214T040000Z-ppc-abc123",
+    Status.COMPLETED,
+    "",
+    1000,
+    2,
+    1.002,
+    "recordings/x.rrd",
+    {"samples": 1000, "lateness_p99_s": 4e-5, "put_max_s": 1e-5},
+)
+
+
+def through_json(body: dict) -> dict:
+    return json.loads(json.dumps(body, allow_nan=False))
+
+
+def test_keys_on_the_wire():
+    assert state_key("rig1") == "heli/rig1/state"
+    assert event_key("rig1", EventKind.RUN_STOPPED) == "heli/rig1/event/run_stopped"
+    assert cmd_key("rig1", Op.ESTOP) == "heli/rig1/cmd/estop"
+    assert cmd_key("rig1", "*") == "heli/rig1/cmd/*"
+    assert schema_key("rig1") == "heli/rig1/schema/state"
+    assert alive_key("rig1") == "heli/rig1/alive/service"
+    assert operator_key("rig1", "host-1") == "heli/rig1/alive/operator/host-1"
+
+
+def test_ops_and_states():
+    assert OPS == ("start", "stop", "estop", "status", "reference")
+    assert set(REPLIES) == set(Op)
+    assert [str(s) for s in ServiceState] == ["idle", "starting", "running"]
+    assert Op.parse("estop") is Op.ESTOP
+    with pytest.raises(RequestError) as refused:
+        Op.parse("launch")
+    assert str(refused.value) == (
+        "unknown command 'launch'; commands: start, stop, estop, status, reference"
+    )
+
+
+def test_last_run_round_trip_and_fields():
+    body = through_json(LAST.to_json())
+    assert set(body) == {
+        "run_id",
+        "status",
+        "reason",
+        "samples",
+        "deadline_misses",
+        "wall_s",
+        "recording",
+        "loop",
+    }
+    assert body["status"] == "completed"
+    assert LastRun.from_json(body) == LAST
+    summary = {k: v for k, v in body.items() if k != "loop"}  # RunResult.summary()'s shape
+    assert LastRun.of(summary, LAST.loop) == LAST
+
+
+def test_replies_round_trip_with_their_wire_names():
+    started = Started("run-1", "recordings/run-1.rrd", 20.0)
+    assert through_json(started.to_json()) == {
+        "started": "run-1",
+        "recording": "recordings/run-1.rrd",
+        "duration_s": 20.0,
+    }
+    assert REPLIES[Op.START](through_json(started.to_json())) == started
+    for estop, name in ((False, "stopped"), (True, "estopped")):
+        stopped = Stopped(LAST.run_id, LAST, estop)
+        body = through_json(stopped.to_json())
+        assert set(body) == {name, "last_run"} and body[name] == LAST.run_id
+        assert Stopped.from_json(body) == stopped
+    assert Stopped.from_json({"stopped": "x", "last_run": None}).last_run is None
+    ref = ReferenceSet(ReferenceConfig(kind="hold", pitch_offset=0.1))
+    body = through_json(ref.to_json())
+    assert body["reference"]["kind"] == "hold" and body["reference"]["pitch_offset"] == 0.1
+    assert ReferenceSet.from_json(body) == ref
+
+
+def test_status_round_trips_idle_and_running():
+    idle = StatusReply("rig1", ServiceState.IDLE, None)
+    assert through_json(idle.to_json()) == {"rig": "rig1", "state": "idle", "last_run": None}
+    assert StatusReply.from_json(idle.to_json()) == idle
+    running = StatusReply(
+        "rig1",
+        ServiceState.RUNNING,
+        LAST,
+        RunStatus("run-2", 1.5, 1500, 20.0, "recordings/run-2.rrd", "host-1", {"samples": 1500}),
+    )
+    body = through_json(running.to_json())
+    assert body["state"] == "running" and body["run_id"] == "run-2" and body["samples"] == 1500
+    assert body["operator"] == "host-1" and body["loop"] == {"samples": 1500}
+    assert body["last_run"]["run_id"] == LAST.run_id
+    assert StatusReply.from_json(body) == running
+
+
+def test_status_is_json_safe():
+    odd = StatusReply(
+        "rig1",
+        ServiceState.STARTING,
+        None,
+        RunStatus("run-3", 0.0, 0, 20.0, "r.rrd", None, {"lateness_max_s": math.inf}),
+    )
+    assert through_json(odd.to_json())["loop"] == {"lateness_max_s": None}
+
+
+def test_events_carry_their_data_inline_and_round_trip():
+    event = Event(
+        12, 0.012, EventKind.FUNNEL, "pitch reached the funnel", {"axis": "pitch", "psi": 0.99}
+    )
+    message = EventMessage("run-4", event)
+    body = through_json(message.to_json())
+    assert body == {
+        "run_id": "run-4",
+        "step": 12,
+        "time_s": 0.012,
+        "kind": "funnel",
+        "message": "pitch reached the funnel",
+        "axis": "pitch",
+        "psi": 0.99,
+    }
+    assert EventMessage.from_json(body) == message
+    with pytest.raises(ValueError):
+        EventMessage.from_json({**body, "kind": "weather"})
+
+
+def test_error_bodies():
+    assert json.loads(error_body("no run in progress")) == {"error": "no run in progress"}
+    assert error_message(error_body("no run in progress")) == "no run in progress"
+    assert error_message("plain text") == "plain text"
+    assert error_message("[1]") == "[1]"
+
+
+def test_parse_body_gives_one_line_errors():
+    assert parse_body(None, StartRequest) == StartRequest()
+    assert parse_body(b"  ", StartRequest) == StartRequest()
+    assert parse_body(b'{"duration_s": 2}', StartRequest).duration_s == 2.0
+    for payload, needle in (
+        (b"[1]", "request body must be a JSON object"),
+        (b"{", "request body is not JSON"),
+        (b'{"plant": "moon"}', "'plant'"),
+        (b'{"operator": "a/b"}', "'operator'"),
+    ):
+        with pytest.raises(RequestError) as refused:
+            parse_body(payload, StartRequest)
+        assert needle in str(refused.value) and "\n" not in str(refused.value)
