@@ -23,7 +23,7 @@ from heli_service.run.loop import RunControl, Tap, run_experiment
 from heli_service.run.plant import open_plant
 from heli_service.run.result import Event, RunInfo, Scalar, new_run_info
 from heli_service.run.safety import check_reference, check_start
-from heli_service.run.schema import EventKind, Status
+from heli_service.run.schema import EventKind, Status, Variant
 from heli_service.service.protocol import (
     LastRun,
     ReferenceRequest,
@@ -85,7 +85,7 @@ def start_overrides(request: StartRequest) -> dict[str, Any]:
     overrides: dict[str, Any] = dict(request.overrides)
     overrides.update(
         {
-            "run.global_ppc": request.variant == "ppc",
+            "run.global_ppc": request.variant is Variant.PPC,
             "run.duration_s": request.duration_s,
             "run.realtime": True,
             "plant.kind": request.plant,
