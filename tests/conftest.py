@@ -30,6 +30,20 @@ def heli_exe() -> str:
     return str(exe) if exe.exists() else shutil.which("heli") or "heli"
 
 
+def heli(
+    *args: str, cwd: Path, env: dict[str, str], timeout: float = 120, **kw
+) -> subprocess.CompletedProcess:
+    """``heli *args`` as a user runs it, output captured."""
+    return subprocess.run(
+        [heli_exe(), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout, **kw
+    )
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on right now."""
+    return free_ports(1)[0]
+
+
 class Lines:
     """The lines of a child's stream, read as they come (a full pipe would stall the child)."""
 
@@ -81,15 +95,6 @@ def cli_env() -> dict[str, str]:
 
 
 # -- Helpers several test modules use (a test module imports only from here) ----------------
-
-
-def heli(
-    *args: str, cwd: Path, env: dict[str, str], timeout: float = 120, **kw
-) -> subprocess.CompletedProcess:
-    """Run the real ``heli`` console script in ``cwd`` and capture its output as text."""
-    return subprocess.run(
-        [heli_exe(), *args], cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout, **kw
-    )
 
 
 def assert_one_line_error(done: subprocess.CompletedProcess, *needles: str) -> None:
