@@ -205,12 +205,10 @@ def _start_live_view(web: bool, web_port: int, grpc_port: int):
 
 def _serve_until_interrupted(server) -> None:
     """After a live run, keep the web viewer up (it holds the data) until Ctrl-C / SIGTERM."""
-    import time
-
     stop = stop_on_signals()
     err.print("run finished; the web viewer keeps serving it (Ctrl-C to stop)")
-    while not stop.is_set() and server.running():
-        time.sleep(0.2)
+    while not stop.wait(0.2) and server.running():
+        pass
 
 
 def finish(result: RunResult) -> None:

@@ -11,6 +11,9 @@ from __future__ import annotations
 import json
 import os
 import queue
+import signal
+import subprocess
+import sys
 import threading
 from pathlib import Path
 
@@ -19,6 +22,7 @@ import numpy as np
 from heli_service.errors import RecordingError
 from heli_service.record.writer import StreamWriter
 from heli_service.run.result import Event, json_safe
+from heli_service.run.schema import WIDTH
 
 RECORDER_NICE = 10  #: niceness the recorder process adds to its own
 
@@ -35,9 +39,6 @@ class RecorderProcess:
     """
 
     def __init__(self, run_id, partial: Path, stream_urls, flush_interval_s: float, props) -> None:
-        import subprocess
-        import sys
-
         args = {
             "run_id": run_id,
             "partial": str(partial),
@@ -110,17 +111,11 @@ def _serve_stdin(args: dict) -> int:
     SIGINT and SIGTERM are ignored: the control process ends the run and then closes the
     recording through stdin; if it dies, end of file closes the recording as it is.
     """
-    import signal
-    import sys
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     # Below the control loop when both want a core: the recorder only has to keep up on
     # average (its input waits in a pipe and a queue), the loop has a deadline every sample.
     os.nice(RECORDER_NICE)
-
-    from heli_service.run.schema import WIDTH
-
     writer = StreamWriter(
         args["run_id"], Path(args["partial"]), args["stream_urls"], args["flush_interval_s"]
     )
@@ -144,6 +139,4 @@ def _serve_stdin(args: dict) -> int:
 
 
 if __name__ == "__main__":
-    import sys
-
     sys.exit(_serve_stdin(json.loads(sys.argv[1])))
