@@ -308,46 +308,9 @@ def timed_run(
     return wall, result.wall_s, float(np.median(result.column("compute_s"))), size
 
 
-# -- main ------------------------------------------------------------------------------------
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
-    args = parser.parse_args(argv)
-    quick = args.quick
-    ctrl_reps = 2 if quick else 7
-    naive_reps = 1 if quick else 5
-    calls = 5000 if quick else 20000
-    naive_calls = 2000 if quick else 20000
-    warmup = 1000 if quick else 2000
-    run_reps = 2 if quick else 10
-    check_steps = 500 if quick else CHECK_STEPS
-
-    cfg = config.load()
-    assert cfg.run.duration_s == 20.0 and cfg.run.rate_hz == 1000.0
-    period = 1.0 / cfg.run.rate_hz
-    params = cfg.controller.build(cfg.run.global_ppc, cfg.run.seed)
-    started = time.perf_counter()
-
-    print(
-        f"heli benchmark ({'quick' if quick else 'full'}): Python {platform.python_version()}, "
-        f"numpy {np.__version__}, {os.cpu_count()} CPUs, load avg "
-        + ", ".join(f"{x:.2f}" for x in os.getloadavg())
-    )
-
-    # Input: a prerecorded closed-loop paper run, replayed open loop.
-    _, meas, refs = record_input(cfg)
-    calls = min(calls, len(meas))
-    print(f"input: closed-loop paper run, {len(meas)} samples (replayed open loop)\n")
-
-    # 2 (check first): the naive implementation computes the same law.
-    check = check_same_law(params, period, meas, refs, check_steps)
-    print(
-        f"[check] naive numpy law vs AdaptiveController over {check_steps} steps: "
-        f"max rel |Δv| = {check['worst_v']:.1e} (≤ {CHECK_RTOL:.0e} asserted), "
-        f"other outputs {check['worst_other']:.1e}, funnel events {check['events']}"
-    )
-
-    # 1 + 2: per-call step times, repetitions interleaved.
+def bench_steps(params, period, meas, refs, calls, naive_calls, warmup, ctrl_reps, naive_reps):
+    """[1] and [2]: per-call step times of the project's law and the naive one, interleaved;
+    returns the project's per-rep medians [ns]."""
     inputs = naive_inputs(meas, refs, naive_calls)
     overhead = timer_overhead_ns()
     proj_med, proj_p99, naive_med, naive_p99 = [], [], [], []
@@ -390,7 +353,12 @@ def main(argv: list[str] | None = None) -> int:
         f"{statistics.median(naive_p99) / statistics.median(proj_p99):.1f}×"
     )
 
-    # 3: full runs without and with recording, interleaved (order alternates per rep).
+    return proj_med
+
+
+def bench_runs(cfg, run_reps: int) -> tuple[float, float]:
+    """[3]: full runs without and with recording, interleaved (order alternates per rep);
+    returns the median wall time with recording [s] and the recording cost [µs/sample]."""
     walls: dict[str, list[float]] = {"without": [], "with": []}
     loop_walls: dict[str, list[float]] = {"without": [], "with": []}
     computes: dict[str, list[float]] = {"without": [], "with": []}
@@ -436,12 +404,15 @@ def main(argv: list[str] | None = None) -> int:
         f".rrd size {statistics.median(sizes) / 1e6:.2f} MB"
     )
 
-    # 4: targets.
+    return statistics.median(walls["with"]), rec_over_us
+
+
+def print_targets(step_med_us: float, run_med_s: float, rec_over_us: float) -> None:
+    """[4]: the DESIGN §10 targets with PASS / MISS (information only)."""
+
     def verdict(ok: bool) -> str:
         return "PASS" if ok else "MISS"
 
-    step_med_us = statistics.median(proj_med) * us
-    run_med_s = statistics.median(walls["with"])
     rows: list[tuple[str, str, str, Callable[[], bool]]] = [
         (
             "controller step, median",
@@ -466,6 +437,52 @@ def main(argv: list[str] | None = None) -> int:
     print(f"    {'metric':<26}{'target':<10}{'measured':<12}")
     for name, target, value, ok in rows:
         print(f"    {name:<26}{target:<10}{value:<12}{verdict(ok())}")
+
+
+# -- main ------------------------------------------------------------------------------------
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
+    args = parser.parse_args(argv)
+    quick = args.quick
+    ctrl_reps = 2 if quick else 7
+    naive_reps = 1 if quick else 5
+    calls = 5000 if quick else 20000
+    naive_calls = 2000 if quick else 20000
+    warmup = 1000 if quick else 2000
+    run_reps = 2 if quick else 10
+    check_steps = 500 if quick else CHECK_STEPS
+
+    cfg = config.load()
+    assert cfg.run.duration_s == 20.0 and cfg.run.rate_hz == 1000.0
+    period = 1.0 / cfg.run.rate_hz
+    params = cfg.controller.build(cfg.run.global_ppc, cfg.run.seed)
+    started = time.perf_counter()
+
+    print(
+        f"heli benchmark ({'quick' if quick else 'full'}): Python {platform.python_version()}, "
+        f"numpy {np.__version__}, {os.cpu_count()} CPUs, load avg "
+        + ", ".join(f"{x:.2f}" for x in os.getloadavg())
+    )
+
+    # Input: a prerecorded closed-loop paper run, replayed open loop.
+    _, meas, refs = record_input(cfg)
+    calls = min(calls, len(meas))
+    print(f"input: closed-loop paper run, {len(meas)} samples (replayed open loop)\n")
+
+    # 2 (check first): the naive implementation computes the same law.
+    check = check_same_law(params, period, meas, refs, check_steps)
+    print(
+        f"[check] naive numpy law vs AdaptiveController over {check_steps} steps: "
+        f"max rel |Δv| = {check['worst_v']:.1e} (≤ {CHECK_RTOL:.0e} asserted), "
+        f"other outputs {check['worst_other']:.1e}, funnel events {check['events']}"
+    )
+
+    proj_med = bench_steps(
+        params, period, meas, refs, calls, naive_calls, warmup, ctrl_reps, naive_reps
+    )
+    with_recording_s, rec_over_us = bench_runs(cfg, run_reps)
+    print_targets(statistics.median(proj_med) * 1e-3, with_recording_s, rec_over_us)
     print(f"\ntotal benchmark time {time.perf_counter() - started:.1f} s")
     return 0
 
