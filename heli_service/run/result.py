@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 import uuid
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
@@ -36,13 +36,7 @@ class Event:
 
     def to_json(self) -> dict[str, Any]:
         """Plain data: ``{step, time_s, kind, message, data}``."""
-        return {
-            "step": self.step,
-            "time_s": self.time_s,
-            "kind": str(self.kind),
-            "message": self.message,
-            "data": dict(self.data),
-        }
+        return {**asdict(self), "kind": str(self.kind), "data": dict(self.data)}
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> Event:

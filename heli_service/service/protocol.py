@@ -26,7 +26,7 @@ from __future__ import annotations
 import json
 import struct
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from operator import itemgetter
 from typing import Annotated, Any, TypeVar
@@ -224,18 +224,7 @@ class LastRun:
 
     def to_json(self) -> dict[str, Any]:
         """``{run_id, status, reason, samples, deadline_misses, wall_s, recording, loop}``."""
-        return json_safe(
-            {
-                "run_id": self.run_id,
-                "status": str(self.status),
-                "reason": self.reason,
-                "samples": self.samples,
-                "deadline_misses": self.deadline_misses,
-                "wall_s": self.wall_s,
-                "recording": self.recording,
-                "loop": dict(self.loop),
-            }
-        )
+        return json_safe({**asdict(self), "status": str(self.status)})
 
     @classmethod
     def from_json(cls, data: Mapping[str, Any]) -> LastRun:
