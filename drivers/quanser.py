@@ -166,7 +166,7 @@ class QuanserHILDriver:
         self._reloads = 0
         self._started = False
         self._task: Any = None
-        self._card: Any = None
+        self._board: Any = None
         self._open()
 
     # --- life cycle --------------------------------------------------------------------------
@@ -187,25 +187,25 @@ class QuanserHILDriver:
     def _open(self) -> None:
         hil = self._hil
         try:
-            card = hil.HIL()
-            card.open(self.card_type, self.card_id)
+            board = hil.HIL()
+            board.open(self.card_type, self.card_id)
         except hil.HILError as exc:
             raise DriverError(
                 f"cannot open the {self._name}: {self._message(exc)}; check that the card is"
                 " connected and powered, and that no QUARC model or other program holds it"
             ) from None
-        self._card = card
+        self._board = board
         step = "writing 0 V"
         try:
-            card.write_analog(self._ao_channels, 2, self._zero_volts)
+            board.write_analog(self._ao_channels, 2, self._zero_volts)
             step = "zeroing the encoders (the helicopter must rest at -40.5 deg pitch)"
-            card.set_encoder_counts(self._enc_channels, 2, np.zeros(2, dtype=np.int32))
+            board.set_encoder_counts(self._enc_channels, 2, np.zeros(2, dtype=np.int32))
             step = "setting the watchdog's 0 V expiration state"
-            card.watchdog_set_analog_expiration_state(self._ao_channels, 2, self._zero_volts)
+            board.watchdog_set_analog_expiration_state(self._ao_channels, 2, self._zero_volts)
             step = "creating the encoder task"
             rate = 1.0 / self.period_s
             samples_in_buffer = max(2, math.ceil(rate / 10.0))  # 0.1 s of samples
-            self._task = card.task_create_encoder_reader(samples_in_buffer, self._enc_channels, 2)
+            self._task = board.task_create_encoder_reader(samples_in_buffer, self._enc_channels, 2)
         except hil.HILError as exc:
             self._release()
             raise DriverError(f"{self._name}: {step} failed: {self._message(exc)}") from None
@@ -214,33 +214,33 @@ class QuanserHILDriver:
         """Arm the watchdog and start the hardware-timed encoder task (the first read does it)."""
         if self._started:
             return
-        card = self._require_card()
+        board = self._require_board()
         hil = self._hil
         try:
-            card.watchdog_start(self.watchdog_timeout_s)
+            board.watchdog_start(self.watchdog_timeout_s)
             infinite = getattr(hil.HIL, "INFINITE", _RUN_UNTIL_STOPPED)
-            card.task_start(self._task, hil.Clock.HARDWARE_CLOCK_0, 1.0 / self.period_s, infinite)
+            board.task_start(self._task, hil.Clock.HARDWARE_CLOCK_0, 1.0 / self.period_s, infinite)
         except hil.HILError as exc:
             raise DriverError(
                 f"{self._name}: starting the encoder task and watchdog failed: {self._message(exc)}"
             ) from None
         self._started = True
 
-    def _require_card(self) -> Any:
-        if self._card is None:
+    def _require_board(self) -> Any:
+        if self._board is None:
             raise DriverError(f"the {self._name} driver is closed")
-        return self._card
+        return self._board
 
     def _expired(self) -> bool:
         """Whether the card is in watchdog mode (its outputs held at the 0 V expiration state)."""
         try:
-            return bool(self._started and self._card.watchdog_is_expired())
+            return bool(self._started and self._board.watchdog_is_expired())
         except Exception:
             return False
 
-    def _card_gone(self) -> bool:
+    def _board_gone(self) -> bool:
         try:
-            return self._card is None or not self._card.is_valid()
+            return self._board is None or not self._board.is_valid()
         except Exception:
             return True
 
@@ -255,11 +255,11 @@ class QuanserHILDriver:
 
     def read(self) -> Measurement:
         """The next sample of the card's encoder task (blocks until the card has taken it)."""
-        card = self._require_card()
+        board = self._require_board()
         if not self._started:
             self.start()
         try:
-            got = card.task_read_encoder(self._task, 1, self._counts)
+            got = board.task_read_encoder(self._task, 1, self._counts)
         except self._hil.HILError as exc:
             raise DriverError(
                 f"{self._name}: reading the encoders failed: {self._message(exc)}"
@@ -275,12 +275,12 @@ class QuanserHILDriver:
 
     def write(self, v_pitch: float, v_yaw: float) -> tuple[float, float]:
         """Reload the watchdog, then apply the clamped motor voltages [V]; returns them."""
-        card = self._require_card()
+        board = self._require_board()
         applied = self.limits.clamp(v_pitch, v_yaw)
         hil = self._hil
         if self._started:
             try:
-                reloaded = card.watchdog_reload()
+                reloaded = board.watchdog_reload()
             except hil.HILError as exc:
                 raise DriverError(
                     f"{self._name}: reloading the watchdog failed: {self._message(exc)}"
@@ -291,7 +291,7 @@ class QuanserHILDriver:
         self._volts[0] = applied[0] / self.amplifier_gain
         self._volts[1] = applied[1] / self.amplifier_gain
         try:
-            card.write_analog(self._ao_channels, 2, self._volts)
+            board.write_analog(self._ao_channels, 2, self._volts)
         except hil.HILError as exc:
             if self._expired():
                 raise self._expired_error() from None
@@ -310,12 +310,12 @@ class QuanserHILDriver:
         running: a driver left idle after this for longer than the timeout puts the card in
         watchdog mode (still 0 V), so use one driver per run and :meth:`close` it.
         """
-        if self._card is None:
+        if self._board is None:
             return
         try:
-            self._card.write_analog(self._ao_channels, 2, self._zero_volts)
+            self._board.write_analog(self._ao_channels, 2, self._zero_volts)
         except self._hil.HILError as exc:
-            if self._card_gone() or self._expired():
+            if self._board_gone() or self._expired():
                 return
             raise DriverError(
                 f"{self._name}: writing 0 V failed: {self._message(exc)}; switch the amplifier off"
@@ -328,7 +328,7 @@ class QuanserHILDriver:
         Idempotent. Everything is released even if a step fails; the first failure is then
         raised as a :class:`DriverError`.
         """
-        if self._card is None:
+        if self._board is None:
             return
         errors: list[str] = []
         try:
@@ -340,11 +340,11 @@ class QuanserHILDriver:
             raise DriverError(errors[0])
 
     def _release(self) -> list[str]:
-        card, hil = self._card, self._hil
-        if card is None:
+        board, hil = self._board, self._hil
+        if board is None:
             return []
         errors: list[str] = []
-        gone = self._card_gone()
+        gone = self._board_gone()
 
         def attempt(what: str, fn: Any, *args: Any) -> None:
             try:
@@ -355,16 +355,16 @@ class QuanserHILDriver:
 
         if self._task is not None:
             if self._started:
-                attempt("stopping the encoder task", card.task_stop, self._task)
-            attempt("deleting the encoder task", card.task_delete, self._task)
+                attempt("stopping the encoder task", board.task_stop, self._task)
+            attempt("deleting the encoder task", board.task_delete, self._task)
             self._task = None
         if self._started:
-            attempt("stopping the watchdog", card.watchdog_stop)
-            attempt("clearing the watchdog", card.watchdog_clear)
+            attempt("stopping the watchdog", board.watchdog_stop)
+            attempt("clearing the watchdog", board.watchdog_clear)
             # out of watchdog mode, the outputs accept writes again: make sure they are 0 V
-            attempt("writing 0 V", card.write_analog, self._ao_channels, 2, self._zero_volts)
-        attempt("closing the card", card.close)
-        self._card = None
+            attempt("writing 0 V", board.write_analog, self._ao_channels, 2, self._zero_volts)
+        attempt("closing the card", board.close)
+        self._board = None
         self._started = False
         self.applied = (0.0, 0.0)
         return errors
