@@ -44,18 +44,28 @@ class VoltageLimits:
 #: The real rig's amplifiers (DESIGN §2); the seed's simulation uses ±24 V on both axes.
 RIG_LIMITS = VoltageLimits(-24.0, 24.0, -15.0, 15.0)
 
-#: Serial DAQ link defaults (:mod:`drivers.serial_daq`), sized for a host on a shared 2-vCPU
-#: machine (DESIGN §12), where a process is now and then held off its core for tens of ms:
-#: the device zeroes its outputs after ``SERIAL_WATCHDOG_MS`` without a valid command (the
-#: host died or hangs); the host stops after ``SERIAL_STALE_S`` without a valid answer (the
-#: device died or hangs), before the watchdog would; an answer later than ``SERIAL_RETRY_S``
-#: after its command is asked for again (a lost frame); ``SERIAL_BAUDRATE`` is the link's
-#: speed [bit/s]. Here, not in serial_daq: the config reads them, and importing pyserial on
-#: every start-up would cost ~17 ms.
-SERIAL_BAUDRATE = 1_000_000
-SERIAL_WATCHDOG_MS = 100
-SERIAL_STALE_S = 0.05
-SERIAL_RETRY_S = 0.0005
+
+@dataclass(frozen=True, slots=True)
+class SerialLink:
+    """How the host talks to a serial DAQ bridge (:class:`drivers.serial_daq.SerialDriver`).
+
+    Sized for a host on a shared 2-vCPU machine (DESIGN §12), where a process is now and
+    then held off its core for tens of ms. Here, not in :mod:`drivers.serial_daq`: the
+    config reads these defaults, and importing pyserial on every start-up would cost ~17 ms.
+    """
+
+    baudrate: int = 1_000_000  #: the link's speed [bit/s]
+    #: the device zeroes its outputs after this long without a valid command (the host died
+    #: or hangs) [ms]; whole ms, as the CONFIGURE frame carries it
+    watchdog_ms: int = 100
+    #: the host stops after this long without a valid answer (the device died or hangs),
+    #: before the device's watchdog would [s]
+    stale_s: float = 0.05
+    #: an answer later than this after its command is asked for again (a lost frame) [s]
+    retry_s: float = 0.0005
+    #: HELLO_ACK and CONFIGURE_ACK must come within this long (a device that is not a heli
+    #: DAQ says nothing) [s]
+    handshake_timeout_s: float = 2.0
 
 
 class Driver(Protocol):

@@ -18,21 +18,29 @@ import time
 import serial
 
 from drivers import protocol
-from drivers.base import (
-    RIG_LIMITS,
-    SERIAL_BAUDRATE,
-    SERIAL_RETRY_S,
-    SERIAL_STALE_S,
-    SERIAL_WATCHDOG_MS,
-    Measurement,
-    VoltageLimits,
-)
+from drivers.base import RIG_LIMITS, Measurement, SerialLink, VoltageLimits
 from drivers.calibration import VELOCITY_CUTOFF_HZ, EncoderCalibration, VelocityFilter
 from heli_service.errors import DriverError, SafetyTrip
 
 
 class SerialDriver:
-    """The rig through a serial DAQ bridge; see the module docstring."""
+    """The rig through a serial DAQ bridge; see the module docstring.
+
+    Parameters
+    ----------
+    port:
+        The serial device, e.g. ``/dev/ttyUSB0``, or the path `heli emulator` prints.
+    period_s:
+        Sample period [s]; the device samples at ``1/period_s`` Hz.
+    link:
+        Speed, watchdog, staleness, retry and handshake timing of the link.
+    limits:
+        Motor voltage limits [V] enforced here; default the rig's ±24 V pitch, ±15 V yaw.
+    calibration:
+        Encoder counts → angles; default 4096 / 8192 counts/rev with pitch 0 count = −40.5°.
+    velocity_cutoff_hz:
+        Cut-off [Hz] of the filtered derivative giving the rates.
+    """
 
     kind = "serial"
 
@@ -41,21 +49,16 @@ class SerialDriver:
         port: str,
         period_s: float,
         *,
+        link: SerialLink = SerialLink(),
         limits: VoltageLimits = RIG_LIMITS,
         calibration: EncoderCalibration | None = None,
         velocity_cutoff_hz: float = VELOCITY_CUTOFF_HZ,
-        watchdog_ms: int = SERIAL_WATCHDOG_MS,
-        stale_s: float = SERIAL_STALE_S,
-        retry_s: float = SERIAL_RETRY_S,
-        baudrate: int = SERIAL_BAUDRATE,
-        handshake_timeout_s: float = 2.0,
     ) -> None:
         self.port = port
         self.period_s = period_s
+        self.link = link
         self.limits = limits
         self.calibration = calibration or EncoderCalibration()
-        self.watchdog_ms = watchdog_ms
-        self.stale_s = stale_s
         self._velocity = VelocityFilter(period_s, velocity_cutoff_hz)
         self._reader = protocol.FrameReader()
         self._seq = 0
@@ -67,7 +70,6 @@ class SerialDriver:
         self.firmware = ""
         self.out_of_sequence = 0
         self.retries = 0
-        self.retry_s = retry_s
         self._last_voltages = (0.0, 0.0)
         self._last_send = 0.0
         self.answer_ages: list[float] = []
@@ -75,14 +77,13 @@ class SerialDriver:
         self._closed = False
         self._safe = False
         try:
-            self._serial = serial.Serial(port, baudrate=baudrate, timeout=0, write_timeout=0.1)
+            self._serial = serial.Serial(port, baudrate=link.baudrate, timeout=0, write_timeout=0.1)
         except (serial.SerialException, OSError, ValueError) as exc:
             raise DriverError(f"cannot open serial port {port}: {exc}") from None
         self._fd = self._serial.fileno()
-        self._handshake_timeout_s = handshake_timeout_s
         self._configured = False
         try:
-            self._hello(handshake_timeout_s)
+            self._hello(link.handshake_timeout_s)
         except BaseException:
             self._serial.close()
             raise
@@ -168,9 +169,10 @@ class SerialDriver:
         the loop may take a while between opening the driver and its first sample.
         """
         rate = round(1.0 / self.period_s)
-        self._send(protocol.Configure(self._next_seq(), rate, self.watchdog_ms))
+        watchdog_ms = self.link.watchdog_ms
+        self._send(protocol.Configure(self._next_seq(), rate, watchdog_ms))
         conf = self._await(protocol.ConfigureAck, timeout_s, "CONFIGURE_ACK")
-        if conf.watchdog_ms != self.watchdog_ms or conf.rate_hz != rate:
+        if conf.watchdog_ms != watchdog_ms or conf.rate_hz != rate:
             raise DriverError(f"device refused the configuration (got {conf})")
         self._configured = True
         self._send(protocol.SetVoltages(self._next_seq(), 0.0, 0.0))
@@ -185,10 +187,10 @@ class SerialDriver:
         Only when nothing valid came for ``stale_s`` since the first send is the data stale.
         """
         if not self._configured:
-            self._configure(self._handshake_timeout_s)
-        stale_at = self._sent_at + self.stale_s
+            self._configure(self.link.handshake_timeout_s)
+        stale_at = self._sent_at + self.link.stale_s
         while True:
-            retry_at = min(stale_at, self._last_send + self.retry_s)
+            retry_at = min(stale_at, self._last_send + self.link.retry_s)
             for msg in self._receive(retry_at):
                 if isinstance(msg, protocol.MeasurementMsg):
                     if not self._answers_this_sample(msg.seq):
@@ -206,7 +208,7 @@ class SerialDriver:
             now = time.perf_counter()
             if now >= stale_at:
                 raise SafetyTrip(
-                    f"stale data: no valid measurement within {self.stale_s * 1e3:g} ms "
+                    f"stale data: no valid measurement within {self.link.stale_s * 1e3:g} ms "
                     f"of command #{self._awaited} ({self.retries} retries so far) from {self.port}"
                 )
             if now >= retry_at:

@@ -16,13 +16,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from drivers import quanser
-from drivers.base import (
-    SERIAL_BAUDRATE,
-    SERIAL_RETRY_S,
-    SERIAL_STALE_S,
-    SERIAL_WATCHDOG_MS,
-    VoltageLimits,
-)
+from drivers.base import SerialLink, VoltageLimits
 from drivers.calibration import (
     PITCH_COUNTS_PER_REV,
     PITCH_REST_DEG,
@@ -152,17 +146,29 @@ class CalibrationConfig(_Section):
         )
 
 
+_LINK = SerialLink()
+
+
 class SerialConfig(_Section):
     """The serial DAQ bridge (``--plant serial``); see docs/serial-protocol.md."""
 
     port: str | None = None  #: e.g. /dev/ttyUSB0, or the path `heli emulator` prints
-    baudrate: Annotated[int, Field(ge=1200)] = SERIAL_BAUDRATE
+    baudrate: Annotated[int, Field(ge=1200)] = _LINK.baudrate
     #: the device zeroes its outputs after this long without a valid command (host gone)
-    watchdog_ms: Annotated[int, Field(ge=1, le=65535)] = SERIAL_WATCHDOG_MS
+    watchdog_ms: Annotated[int, Field(ge=1, le=65535)] = _LINK.watchdog_ms
     #: no valid measurement this long after a command: the host stops safely (device gone)
-    stale_ms: Positive = SERIAL_STALE_S * 1e3
+    stale_ms: Positive = _LINK.stale_s * 1e3
     #: resend the last command when its answer is this late (a lost or corrupted frame)
-    retry_ms: Positive = SERIAL_RETRY_S * 1e3
+    retry_ms: Positive = _LINK.retry_s * 1e3
+
+    def build(self) -> SerialLink:
+        """The link's settings (``port`` is the driver's own argument); ms become s."""
+        return SerialLink(
+            baudrate=self.baudrate,
+            watchdog_ms=self.watchdog_ms,
+            stale_s=self.stale_ms / 1e3,
+            retry_s=self.retry_ms / 1e3,
+        )
 
 
 _Channel = Annotated[int, Field(ge=0)]

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from drivers.base import RIG_LIMITS, VoltageLimits
+from drivers.base import RIG_LIMITS, SerialLink, VoltageLimits
 from drivers.calibration import PITCH_REST_RAD, EncoderCalibration
 from drivers.quanser import QuanserHILDriver
 from drivers.serial_daq import SerialDriver
@@ -89,10 +89,19 @@ def test_driver_sections_default_to_the_drivers():
     assert quanser.watchdog_s == card["watchdog_timeout_s"]
     assert quanser.amplifier_gain == card["amplifier_gain"]
     assert quanser.dac_range_v == card["dac_range_v"]
-    serial, link = config.SerialConfig(), _defaults(SerialDriver.__init__)
-    assert serial.baudrate == link["baudrate"] and serial.watchdog_ms == link["watchdog_ms"]
-    assert serial.stale_ms * 1e-3 == pytest.approx(link["stale_s"], rel=1e-12)
-    assert serial.retry_ms * 1e-3 == pytest.approx(link["retry_s"], rel=1e-12)
+
+
+def test_serial_defaults_are_the_links():
+    assert config.SerialConfig().build() == SerialLink()
+    assert _defaults(SerialDriver.__init__)["link"] == SerialLink()
+    # every field of SerialLink is a key of [plant.serial] (in ms where the link has s),
+    # except the handshake's timeout; the port is the driver's own argument
+    keys = set(config.SerialConfig.model_fields)
+    renamed = {"stale_s": "stale_ms", "retry_s": "retry_ms"}
+    link_keys = {renamed.get(name, name) for name in _fields(SerialLink())}
+    assert keys == link_keys - {"handshake_timeout_s"} | {"port"}
+    given = config.SerialConfig(baudrate=115_200, watchdog_ms=20, stale_ms=200, retry_ms=2)
+    assert given.build() == SerialLink(115_200, 20, 0.2, 0.002)
 
 
 # -- validation: one line naming the key ---------------------------------------------------

@@ -37,13 +37,10 @@ def _serial(cfg: Config) -> Driver:
     return SerialDriver(
         plant.serial.port,
         1.0 / cfg.run.rate_hz,
+        link=plant.serial.build(),
         limits=plant.voltage_limits(),
         calibration=plant.calibration.build(),
         velocity_cutoff_hz=plant.calibration.velocity_cutoff_hz,
-        watchdog_ms=plant.serial.watchdog_ms,
-        stale_s=plant.serial.stale_ms * 1e-3,
-        retry_s=plant.serial.retry_ms * 1e-3,
-        baudrate=plant.serial.baudrate,
     )
 
 
