@@ -17,7 +17,7 @@ How the card is used (DESIGN §2, §4, §7):
   divided by the amplifier gain and written to the two analog outputs.
 * **Watchdog**: the card's watchdog is armed with a 0 V expiration state on both analog
   outputs and reloaded with every :meth:`write`; if the host stops writing for longer than
-  ``watchdog_timeout_s`` the card itself zeroes the motors, and the next :meth:`write` raises.
+  ``card.watchdog_s`` the card itself zeroes the motors, and the next :meth:`write` raises.
 
 The encoder task and the watchdog start with the first :meth:`read` (or :meth:`start`), not in
 the constructor: between opening the driver and the first sample the control loop builds its
@@ -28,7 +28,7 @@ the task buffer holds.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
 
@@ -42,14 +42,6 @@ MISSING_SDK = (
     "the Quanser HIL driver needs Quanser's Python API (quanser.hardware, part of the Quanser "
     "SDK / QUARC; not on PyPI): install it from Quanser, or use --plant sim / --plant serial"
 )
-# Defaults of :class:`QuanserHILDriver`, read by the config's ``[plant.quanser]`` too.
-CARD_TYPE = "q8_usb"  #: Quanser's board type string
-CARD_ID = "0"  #: the first board of that type
-ENCODER_CHANNELS = (0, 1)  #: encoder inputs (pitch, yaw)
-ANALOG_CHANNELS = (0, 1)  #: analog outputs (pitch motor, yaw motor)
-WATCHDOG_TIMEOUT_S = 0.1  #: the card zeroes its outputs this long without a reload [s]
-AMPLIFIER_GAIN = 3.0  #: motor volts per card volt (a VoltPAQ at ×3)
-DAC_RANGE_V = 10.0  #: the card's analog output range ± [V]
 #: ``num_samples`` of a task that runs until stopped, if the API has no ``HIL.INFINITE``
 _RUN_UNTIL_STOPPED = 2**31 - 1
 
@@ -72,19 +64,39 @@ def _one_line(text: str) -> str:
     return " ".join(text.split())
 
 
+@dataclass(frozen=True, slots=True)
+class QuanserCard:
+    """Which Quanser HIL card, how it is wired to the rig and how it guards it.
+
+    The config's ``[plant.quanser]`` takes its defaults from here; :class:`QuanserHILDriver`
+    checks them against the sample period and the voltage limits before touching the card.
+    """
+
+    #: Quanser's board type string, e.g. ``"q8_usb"``, ``"q2_usb"``, ``"qpid_e"``
+    card_type: str = "q8_usb"
+    #: which board of that type, as Quanser numbers them: ``"0"`` is the first
+    card_id: str = "0"
+    encoder_channels: tuple[int, int] = (0, 1)  #: encoder inputs (pitch, yaw)
+    #: analog outputs (pitch motor, yaw motor), wired to the amplifier inputs
+    analog_channels: tuple[int, int] = (0, 1)
+    #: the card zeroes its outputs when not reloaded for this long [s]; must exceed the
+    #: sample period (0.1 s = 100 samples at 1 kHz: a host stall, not a late sample)
+    watchdog_s: float = 0.1
+    #: motor volts per DAC volt of the power amplifier between the card and the motors (a
+    #: Quanser VoltPAQ is switchable ×1 / ×3; the ±24 V rig needs ×3 since the card's DAC
+    #: gives ±10 V). Check the amplifier: a wrong gain scales every applied voltage
+    amplifier_gain: float = 3.0
+    #: output range ± of the card's DAC [V] (a Q8-USB's); limits / amplifier_gain must fit
+    dac_range_v: float = 10.0
+
+
 class QuanserHILDriver:
     """The 2-DOF helicopter on a Quanser HIL card (see the module docstring).
 
     Parameters
     ----------
-    card_type:
-        Quanser's board type string, e.g. ``"q8_usb"``, ``"q2_usb"``, ``"qpid_e"``.
-    card_id:
-        Which board of that type, as Quanser numbers them: ``"0"`` is the first.
-    encoder_channels:
-        Encoder input channels ``(pitch, yaw)``.
-    analog_channels:
-        Analog output channels ``(pitch motor, yaw motor)``, wired to the amplifier inputs.
+    card:
+        Which card, its channels, watchdog timeout, amplifier gain and DAC range.
     period_s:
         Sample period [s]; the encoder task runs at ``1/period_s`` Hz (1 ms: QUARC's 1 kHz).
     limits:
@@ -93,15 +105,6 @@ class QuanserHILDriver:
         Encoder counts → angles; default 4096 / 8192 counts/rev with pitch 0 count = −40.5°.
     velocity_cutoff_hz:
         Cut-off [Hz] of the filtered derivative giving the rates.
-    watchdog_timeout_s:
-        The card zeroes its outputs when not reloaded for this long [s]; must exceed
-        ``period_s`` (default 0.1 s = 100 samples at 1 kHz).
-    amplifier_gain:
-        Motor volts per DAC volt of the power amplifier between the card and the motors
-        (a Quanser VoltPAQ is switchable ×1 / ×3; the ±24 V rig needs ×3 since the card's DAC
-        gives ±10 V). Check the amplifier: a wrong gain scales every applied voltage.
-    dac_range_v:
-        Output range of the card's DAC [V]; ``limits / amplifier_gain`` must fit in it.
     hil_module:
         Stands in for ``quanser.hardware`` (tests pass a fake); ``None`` imports Quanser's.
     """
@@ -110,55 +113,48 @@ class QuanserHILDriver:
 
     def __init__(
         self,
-        card_type: str = CARD_TYPE,
-        card_id: str = CARD_ID,
-        encoder_channels: Sequence[int] = ENCODER_CHANNELS,
-        analog_channels: Sequence[int] = ANALOG_CHANNELS,
+        card: QuanserCard = QuanserCard(),
         period_s: float = 1e-3,
+        *,
         limits: VoltageLimits = RIG_LIMITS,
         calibration: EncoderCalibration | None = None,
         velocity_cutoff_hz: float = VELOCITY_CUTOFF_HZ,
-        watchdog_timeout_s: float = WATCHDOG_TIMEOUT_S,
-        amplifier_gain: float = AMPLIFIER_GAIN,
-        dac_range_v: float = DAC_RANGE_V,
         hil_module: Any = None,
     ) -> None:
         if not (math.isfinite(period_s) and period_s > 0):
             raise DriverError(f"period_s must be a positive number of seconds, got {period_s}")
-        if not (math.isfinite(watchdog_timeout_s) and watchdog_timeout_s > period_s):
+        if not (math.isfinite(card.watchdog_s) and card.watchdog_s > period_s):
             raise DriverError(
-                f"watchdog_timeout_s ({watchdog_timeout_s} s) must be longer than one sample"
+                f"watchdog_s ({card.watchdog_s} s) must be longer than one sample"
                 f" period ({period_s} s)"
             )
         for name, chans in (
-            ("encoder_channels", encoder_channels),
-            ("analog_channels", analog_channels),
+            ("encoder_channels", card.encoder_channels),
+            ("analog_channels", card.analog_channels),
         ):
             if len(chans) != 2 or len(set(chans)) != 2 or min(chans) < 0:
                 raise DriverError(
                     f"{name} must be two distinct channel numbers, got {tuple(chans)}"
                 )
-        if not (math.isfinite(amplifier_gain) and amplifier_gain > 0):
-            raise DriverError(f"amplifier_gain must be positive, got {amplifier_gain}")
+        gain, dac_range_v = card.amplifier_gain, card.dac_range_v
+        if not (math.isfinite(gain) and gain > 0):
+            raise DriverError(f"amplifier_gain must be positive, got {gain}")
         peak = max(abs(limits.pitch_min), limits.pitch_max, abs(limits.yaw_min), limits.yaw_max)
-        if peak / amplifier_gain > dac_range_v:
+        if peak / gain > dac_range_v:
             raise DriverError(
-                f"voltage limits up to {peak:g} V need {peak / amplifier_gain:.3g} V from the card"
-                f" at amplifier gain {amplifier_gain:g}, beyond its ±{dac_range_v:g} V DAC range;"
+                f"voltage limits up to {peak:g} V need {peak / gain:.3g} V from the card"
+                f" at amplifier gain {gain:g}, beyond its ±{dac_range_v:g} V DAC range;"
                 " fix amplifier_gain or the limits"
             )
-        self.card_type = card_type
-        self.card_id = card_id
+        self.card = card
         self.period_s = float(period_s)
         self.limits = limits
         self.calibration = calibration or EncoderCalibration()
-        self.watchdog_timeout_s = float(watchdog_timeout_s)
-        self.amplifier_gain = float(amplifier_gain)
         self.applied = (0.0, 0.0)  #: last motor voltages written [V]
         self._velocity = VelocityFilter(self.period_s, velocity_cutoff_hz)
         self._hil = hil_module if hil_module is not None else load_hil_module()
-        self._enc_channels = np.array(encoder_channels, dtype=np.uint32)
-        self._ao_channels = np.array(analog_channels, dtype=np.uint32)
+        self._enc_channels = np.array(card.encoder_channels, dtype=np.uint32)
+        self._ao_channels = np.array(card.analog_channels, dtype=np.uint32)
         self._counts = np.zeros(2, dtype=np.int32)
         self._volts = np.zeros(2, dtype=np.float64)
         self._zero_volts = np.zeros(2, dtype=np.float64)
@@ -173,7 +169,7 @@ class QuanserHILDriver:
 
     @property
     def _name(self) -> str:
-        return f"Quanser {self.card_type} #{self.card_id}"
+        return f"Quanser {self.card.card_type} #{self.card.card_id}"
 
     def _message(self, exc: BaseException) -> str:
         try:
@@ -188,7 +184,7 @@ class QuanserHILDriver:
         hil = self._hil
         try:
             board = hil.HIL()
-            board.open(self.card_type, self.card_id)
+            board.open(self.card.card_type, self.card.card_id)
         except hil.HILError as exc:
             raise DriverError(
                 f"cannot open the {self._name}: {self._message(exc)}; check that the card is"
@@ -217,7 +213,7 @@ class QuanserHILDriver:
         board = self._require_board()
         hil = self._hil
         try:
-            board.watchdog_start(self.watchdog_timeout_s)
+            board.watchdog_start(float(self.card.watchdog_s))
             infinite = getattr(hil.HIL, "INFINITE", _RUN_UNTIL_STOPPED)
             board.task_start(self._task, hil.Clock.HARDWARE_CLOCK_0, 1.0 / self.period_s, infinite)
         except hil.HILError as exc:
@@ -247,7 +243,7 @@ class QuanserHILDriver:
     def _expired_error(self) -> DriverError:
         return DriverError(
             f"the card's watchdog expired: outputs were zeroed by the card (no output for more than"
-            f" {self.watchdog_timeout_s * 1e3:.0f} ms: the host stalled); stop and check the host's"
+            f" {self.card.watchdog_s * 1e3:.0f} ms: the host stalled); stop and check the host's"
             " load, or raise the watchdog timeout"
         )
 
@@ -288,8 +284,8 @@ class QuanserHILDriver:
             if not reloaded:
                 raise self._expired_error()
             self._reloads += 1
-        self._volts[0] = applied[0] / self.amplifier_gain
-        self._volts[1] = applied[1] / self.amplifier_gain
+        self._volts[0] = applied[0] / self.card.amplifier_gain
+        self._volts[1] = applied[1] / self.card.amplifier_gain
         try:
             board.write_analog(self._ao_channels, 2, self._volts)
         except hil.HILError as exc:
@@ -376,7 +372,7 @@ class QuanserHILDriver:
         return {
             "samples": self._samples,
             "watchdog_reloads": self._reloads,
-            "watchdog_timeout_s": self.watchdog_timeout_s,
+            "watchdog_timeout_s": self.card.watchdog_s,
         }
 
     def __enter__(self) -> QuanserHILDriver:

@@ -34,12 +34,9 @@ class SerialDriver:
         Sample period [s]; the device samples at ``1/period_s`` Hz.
     link:
         Speed, watchdog, staleness, retry and handshake timing of the link.
-    limits:
-        Motor voltage limits [V] enforced here; default the rig's ±24 V pitch, ±15 V yaw.
-    calibration:
-        Encoder counts → angles; default 4096 / 8192 counts/rev with pitch 0 count = −40.5°.
-    velocity_cutoff_hz:
-        Cut-off [Hz] of the filtered derivative giving the rates.
+    limits, calibration, velocity_cutoff_hz:
+        The voltage clamp [V], counts → angles and the rates' filter cut-off [Hz], with the
+        same defaults as :class:`~drivers.quanser.QuanserHILDriver` (it is the same rig).
     """
 
     kind = "serial"

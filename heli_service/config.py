@@ -15,7 +15,6 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from drivers import quanser
 from drivers.base import SerialLink, VoltageLimits
 from drivers.calibration import (
     PITCH_COUNTS_PER_REV,
@@ -23,6 +22,7 @@ from drivers.calibration import (
     VELOCITY_CUTOFF_HZ,
     YAW_COUNTS_PER_REV,
 )
+from drivers.quanser import QuanserCard
 from drivers.sim import Realism, VelocitySource
 from heli_service.core.controller import ControllerParams, FunnelPolicy
 from heli_service.core.model import HeliParams
@@ -172,20 +172,25 @@ class SerialConfig(_Section):
 
 
 _Channel = Annotated[int, Field(ge=0)]
+_CARD = QuanserCard()
 
 
 class QuanserConfig(_Section):
     """A Quanser HIL card (``--plant quanser``), through Quanser's own Python API."""
 
-    card_type: str = quanser.CARD_TYPE
-    card_id: str = quanser.CARD_ID
-    encoder_channels: tuple[_Channel, _Channel] = quanser.ENCODER_CHANNELS
-    analog_channels: tuple[_Channel, _Channel] = quanser.ANALOG_CHANNELS
+    card_type: str = _CARD.card_type
+    card_id: str = _CARD.card_id
+    encoder_channels: tuple[_Channel, _Channel] = _CARD.encoder_channels
+    analog_channels: tuple[_Channel, _Channel] = _CARD.analog_channels
     #: the card zeroes its outputs after this long without reload
-    watchdog_s: Positive = quanser.WATCHDOG_TIMEOUT_S
+    watchdog_s: Positive = _CARD.watchdog_s
     #: motor volts per card volt (VoltPAQ ×1 or ×3): CHECK ON THE RIG, every voltage scales with it
-    amplifier_gain: Positive = quanser.AMPLIFIER_GAIN
-    dac_range_v: Positive = quanser.DAC_RANGE_V  #: the card's analog output range ± [V]
+    amplifier_gain: Positive = _CARD.amplifier_gain
+    dac_range_v: Positive = _CARD.dac_range_v  #: the card's analog output range ± [V]
+
+    def build(self) -> QuanserCard:
+        """The card's settings, key for field."""
+        return QuanserCard(**self.model_dump())
 
 
 class PlantConfig(_Section):

@@ -11,7 +11,7 @@ import pytest
 
 from drivers.base import RIG_LIMITS, SerialLink, VoltageLimits
 from drivers.calibration import PITCH_REST_RAD, EncoderCalibration
-from drivers.quanser import QuanserHILDriver
+from drivers.quanser import QuanserCard, QuanserHILDriver
 from drivers.serial_daq import SerialDriver
 from drivers.sim import Realism
 from heli_service import config
@@ -81,14 +81,13 @@ def test_calibration_defaults_are_the_encoders():
     assert config.RealismConfig().velocity_cutoff_hz == cal.velocity_cutoff_hz
 
 
-def test_driver_sections_default_to_the_drivers():
-    quanser, card = config.QuanserConfig(), _defaults(QuanserHILDriver.__init__)
-    assert quanser.card_type == card["card_type"] and quanser.card_id == card["card_id"]
-    assert quanser.encoder_channels == tuple(card["encoder_channels"])
-    assert quanser.analog_channels == tuple(card["analog_channels"])
-    assert quanser.watchdog_s == card["watchdog_timeout_s"]
-    assert quanser.amplifier_gain == card["amplifier_gain"]
-    assert quanser.dac_range_v == card["dac_range_v"]
+def test_quanser_defaults_are_the_cards():
+    assert config.QuanserConfig().build() == QuanserCard()
+    assert _defaults(QuanserHILDriver.__init__)["card"] == QuanserCard()
+    # every field of QuanserCard is a key of [plant.quanser], and no other
+    assert set(config.QuanserConfig.model_fields) == set(_fields(QuanserCard()))
+    given = config.QuanserConfig(card_id="1", analog_channels=(2, 3), amplifier_gain=1.0)
+    assert given.build() == QuanserCard(card_id="1", analog_channels=(2, 3), amplifier_gain=1.0)
 
 
 def test_serial_defaults_are_the_links():

@@ -11,7 +11,7 @@ import pytest
 
 from drivers.base import RIG_LIMITS
 from drivers.calibration import PITCH_REST_RAD, EncoderCalibration
-from drivers.quanser import MISSING_SDK, QuanserHILDriver
+from drivers.quanser import MISSING_SDK, QuanserCard, QuanserHILDriver
 from heli_service import config
 from heli_service.errors import DriverError
 from heli_service.run.loop import run_experiment
@@ -121,14 +121,15 @@ def test_nothing_runs_on_the_card_until_the_first_read(fake):
 
 def test_open_failure_is_one_line_naming_the_card(fake):
     with pytest.raises(DriverError) as err:
-        QuanserHILDriver(card_id="7", hil_module=fake)
+        QuanserHILDriver(QuanserCard(card_id="7"), hil_module=fake)
     msg = str(err.value)
     assert "q8_usb #7" in msg and "could not be found" in msg and "\n" not in msg
 
 
 def test_a_failing_setup_step_releases_the_card(fake):
     with pytest.raises(DriverError, match="writing 0 V failed"):
-        QuanserHILDriver(analog_channels=(0, 9), hil_module=fake)  # a Q8-USB has 8 outputs
+        # a Q8-USB has 8 outputs
+        QuanserHILDriver(QuanserCard(analog_channels=(0, 9)), hil_module=fake)
     assert not fake.card.is_open
     QuanserHILDriver(hil_module=fake).close()  # the card is free again
 
@@ -148,10 +149,10 @@ def test_missing_sdk_is_one_line(monkeypatch):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"watchdog_timeout_s": 1e-3}, "must be longer than one sample"),
+        ({"card": QuanserCard(watchdog_s=1e-3)}, "must be longer than one sample"),
         ({"period_s": 0.0}, "period_s"),
-        ({"amplifier_gain": 1.0}, "DAC range"),
-        ({"encoder_channels": (1, 1)}, "two distinct"),
+        ({"card": QuanserCard(amplifier_gain=1.0)}, "DAC range"),
+        ({"card": QuanserCard(encoder_channels=(1, 1))}, "two distinct"),
     ],
 )
 def test_bad_parameters_are_refused_before_touching_the_card(fake, kwargs, match):
@@ -262,7 +263,7 @@ def test_a_stalled_host_is_stopped_by_the_cards_watchdog(write_when_expired):
 
 
 def test_falling_behind_the_card_overflows_the_task_buffer(fake):
-    drv = QuanserHILDriver(watchdog_timeout_s=1.0, hil_module=fake)
+    drv = QuanserHILDriver(QuanserCard(watchdog_s=1.0), hil_module=fake)
     drv.read()
     drv.write(0.0, 0.0)
     fake.card.advance(0.2)  # 200 samples taken, the buffer holds 100

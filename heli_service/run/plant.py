@@ -47,19 +47,13 @@ def _serial(cfg: Config) -> Driver:
 def _quanser(cfg: Config) -> Driver:
     from drivers.quanser import QuanserHILDriver
 
-    plant, card = cfg.plant, cfg.plant.quanser
+    plant = cfg.plant
     return QuanserHILDriver(
-        card_type=card.card_type,
-        card_id=card.card_id,
-        encoder_channels=card.encoder_channels,
-        analog_channels=card.analog_channels,
-        period_s=1.0 / cfg.run.rate_hz,
+        plant.quanser.build(),
+        1.0 / cfg.run.rate_hz,
         limits=plant.voltage_limits(),
         calibration=plant.calibration.build(),
         velocity_cutoff_hz=plant.calibration.velocity_cutoff_hz,
-        watchdog_timeout_s=card.watchdog_s,
-        amplifier_gain=card.amplifier_gain,
-        dac_range_v=card.dac_range_v,
     )
 
 
