@@ -15,20 +15,14 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-from drivers import quanser
-from drivers.base import (
-    SERIAL_BAUDRATE,
-    SERIAL_RETRY_S,
-    SERIAL_STALE_S,
-    SERIAL_WATCHDOG_MS,
-    VoltageLimits,
-)
+from drivers.base import SerialLink, VoltageLimits
 from drivers.calibration import (
     PITCH_COUNTS_PER_REV,
     PITCH_REST_DEG,
     VELOCITY_CUTOFF_HZ,
     YAW_COUNTS_PER_REV,
 )
+from drivers.quanser import QuanserCard
 from drivers.sim import Realism, VelocitySource
 from heli_service.core.controller import ControllerParams, FunnelPolicy
 from heli_service.core.model import HeliParams
@@ -152,34 +146,51 @@ class CalibrationConfig(_Section):
         )
 
 
+_LINK = SerialLink()
+
+
 class SerialConfig(_Section):
     """The serial DAQ bridge (``--plant serial``); see docs/serial-protocol.md."""
 
     port: str | None = None  #: e.g. /dev/ttyUSB0, or the path `heli emulator` prints
-    baudrate: Annotated[int, Field(ge=1200)] = SERIAL_BAUDRATE
+    baudrate: Annotated[int, Field(ge=1200)] = _LINK.baudrate
     #: the device zeroes its outputs after this long without a valid command (host gone)
-    watchdog_ms: Annotated[int, Field(ge=1, le=65535)] = SERIAL_WATCHDOG_MS
+    watchdog_ms: Annotated[int, Field(ge=1, le=65535)] = _LINK.watchdog_ms
     #: no valid measurement this long after a command: the host stops safely (device gone)
-    stale_ms: Positive = SERIAL_STALE_S * 1e3
+    stale_ms: Positive = _LINK.stale_s * 1e3
     #: resend the last command when its answer is this late (a lost or corrupted frame)
-    retry_ms: Positive = SERIAL_RETRY_S * 1e3
+    retry_ms: Positive = _LINK.retry_s * 1e3
+
+    def build(self) -> SerialLink:
+        """The link's settings (``port`` is the driver's own argument); ms become s."""
+        return SerialLink(
+            baudrate=self.baudrate,
+            watchdog_ms=self.watchdog_ms,
+            stale_s=self.stale_ms / 1e3,
+            retry_s=self.retry_ms / 1e3,
+        )
 
 
 _Channel = Annotated[int, Field(ge=0)]
+_CARD = QuanserCard()
 
 
 class QuanserConfig(_Section):
     """A Quanser HIL card (``--plant quanser``), through Quanser's own Python API."""
 
-    card_type: str = quanser.CARD_TYPE
-    card_id: str = quanser.CARD_ID
-    encoder_channels: tuple[_Channel, _Channel] = quanser.ENCODER_CHANNELS
-    analog_channels: tuple[_Channel, _Channel] = quanser.ANALOG_CHANNELS
+    card_type: str = _CARD.card_type
+    card_id: str = _CARD.card_id
+    encoder_channels: tuple[_Channel, _Channel] = _CARD.encoder_channels
+    analog_channels: tuple[_Channel, _Channel] = _CARD.analog_channels
     #: the card zeroes its outputs after this long without reload
-    watchdog_s: Positive = quanser.WATCHDOG_TIMEOUT_S
+    watchdog_s: Positive = _CARD.watchdog_s
     #: motor volts per card volt (VoltPAQ ×1 or ×3): CHECK ON THE RIG, every voltage scales with it
-    amplifier_gain: Positive = quanser.AMPLIFIER_GAIN
-    dac_range_v: Positive = quanser.DAC_RANGE_V  #: the card's analog output range ± [V]
+    amplifier_gain: Positive = _CARD.amplifier_gain
+    dac_range_v: Positive = _CARD.dac_range_v  #: the card's analog output range ± [V]
+
+    def build(self) -> QuanserCard:
+        """The card's settings, key for field."""
+        return QuanserCard(**self.model_dump())
 
 
 class PlantConfig(_Section):
