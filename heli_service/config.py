@@ -341,6 +341,15 @@ class RunConfig(_Section):
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = DEFAULT_REALTIME_PRIORITY
     settle_s: NonNegative = 2.0  #: metrics are also reported from this time on
 
+    @model_validator(mode="after")
+    def _at_least_one_sample(self) -> RunConfig:
+        if round(self.duration_s * self.rate_hz) < 1:
+            raise ValueError(
+                f"duration_s = {self.duration_s:g} s is shorter than one sample period "
+                f"(1/rate_hz = {1.0 / self.rate_hz:g} s)"
+            )
+        return self
+
 
 class ServiceConfig(_Section):
     """``heli serve`` settings; command-line options override them."""

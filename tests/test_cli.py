@@ -206,3 +206,27 @@ def test_help_keeps_the_units(tmp_path, cli_env):
     assert done.returncode == 0 and all(
         name in done.stdout for name in ("run", "compare", "serve", "router", "rigs", "cmd", "view")
     )
+
+
+def test_a_run_that_raises_is_failed_in_exit_code_status_and_recording(tmp_path, cli_env):
+    target = tmp_path / "x.rrd"
+    done = heli(
+        "run",
+        "--duration",
+        "2",
+        "--record",
+        str(target),
+        "--set",
+        'reference.kind="steps"',
+        "--set",
+        "reference.transition_s=1e-300",  # the smoothstep divides by it: ZeroDivisionError
+        cwd=tmp_path,
+        env=cli_env,
+    )
+    assert done.returncode == 1  # a run that failed, not bad input
+    assert_one_line_error(done, "run ended: failed: ZeroDivisionError")
+    from heli_service.record.readback import read_run
+
+    run = read_run(target)
+    assert run.result["status"] == "failed"
+    assert "ZeroDivisionError" in run.result["reason"]

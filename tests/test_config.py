@@ -143,6 +143,14 @@ def _error(call, argument) -> str:
             "config: 'plant.limits': pitch_v must satisfy min <= 0 <= max, got [1.0, 24.0]",
         ),
         ({"run": {"x0": [0.0, 0.0, 0.0, math.nan]}}, "config: 'run.x0': input should be a finite"),
+        (
+            {"run": {"duration_s": 1e-300}},
+            "config: 'run': duration_s = 1e-300 s is shorter than one sample period",
+        ),
+        (
+            {"run": {"duration_s": 0.04, "rate_hz": 10}},
+            "config: 'run': duration_s = 0.04 s is shorter than one sample period (1/rate_hz = 0.1 s)",
+        ),
     ],
 )
 def test_bad_values_are_one_line_naming_the_key(data, message):

@@ -211,3 +211,27 @@ def test_a_driver_fault_is_logged_safed_and_closes_the_taps():
     (fault,) = [e for e in result.events if e.kind is EventKind.FAULT]
     assert fault.data == {"cause": "fault"} and fault.step == 50
     assert tap.closed is result
+
+
+class BrokenPlant(FailingPlant):
+    """The simulator, whose read raises a plain bug (not a DriverError) after ``fail_after``."""
+
+    def read(self):
+        self.reads += 1
+        if self.reads > self.fail_after:
+            raise ZeroDivisionError("float division by zero")
+        return SimPlant.read(self)
+
+
+def test_any_other_exception_ends_the_run_failed_at_zero_volts():
+    cfg = sim_config()
+    plant = BrokenPlant(open_plant(cfg), fail_after=30)
+    tap = RecordingTap()
+    result = run_experiment(cfg, driver=plant, taps=[tap])
+    assert result.status is Status.FAILED
+    assert result.reason == "ZeroDivisionError: float division by zero"
+    assert len(result.samples) == 30 and plant.safed == 1 and plant.applied == (0.0, 0.0)
+    (fault,) = [e for e in result.events if e.kind is EventKind.FAULT]
+    assert fault.data["cause"] == "failed" and "in read" in fault.data["where"]
+    assert result.events[-1].data["status"] == "failed"
+    assert tap.closed is result

@@ -3,7 +3,8 @@
 Data flows one way. Each sample: read the driver, check safety, compute the control, write the
 driver, store one row of :data:`heli_service.run.schema.NAMES`. Taps (recording, telemetry) get
 blocks of finished rows and the events; they must not block. Every exit path (end of run,
-safety trip, stop, e-stop, driver fault, Ctrl-C) writes 0 V and closes every tap.
+safety trip, stop, e-stop, driver fault, Ctrl-C, any other exception: `failed`) writes 0 V
+and closes every tap.
 """
 
 from __future__ import annotations
@@ -12,8 +13,10 @@ import math
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -307,11 +310,13 @@ class _Run:
         if out.abort:
             raise SafetyTrip("funnel reached with funnel_policy = abort")
 
-    def ended(self, status: Status, reason: str, fault: str = "") -> None:
+    def ended(self, status: Status, reason: str, fault: str = "", **data: Any) -> None:
         """The run ended by an exception: its status, and a fault event when there is one."""
         self.status, self.reason = status, reason
         if fault:
-            self.log.emit(self.done, self.last_time_s(), EventKind.FAULT, fault, cause=str(status))
+            self.log.emit(
+                self.done, self.last_time_s(), EventKind.FAULT, fault, cause=str(status), **data
+            )
 
     def finish(self, info: RunInfo) -> RunResult:
         """Hand the last rows, log the end, compute the metrics and close every tap."""
@@ -355,6 +360,15 @@ class _Run:
         for tap in self.taps:
             tap.close(result)
         return result
+
+
+def _where(exc: BaseException) -> str:
+    """``file:line in function`` of the frame that raised ``exc`` (for the fault event)."""
+    frames = traceback.extract_tb(exc.__traceback__)
+    if not frames:
+        return ""
+    last = frames[-1]
+    return f"{Path(last.filename).name}:{last.lineno} in {last.name}"
 
 
 def _short(value: Any) -> str:
@@ -423,6 +437,9 @@ def run_experiment(
         run.ended(Status.FAULT, str(exc), f"driver fault: {exc}")
     except KeyboardInterrupt:
         run.ended(Status.INTERRUPTED, "interrupted (Ctrl-C)")
+    except Exception as exc:  # a bug or impossible numbers: the run failed, and says where
+        reason = f"{type(exc).__name__}: {exc}"
+        run.ended(Status.FAILED, reason, f"run failed: {reason}", where=_where(exc))
     finally:
         try:
             driver.safe()
