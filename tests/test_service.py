@@ -271,6 +271,23 @@ def test_a_new_reference_is_checked_against_the_running_runs_limits(server):
     assert ok["last_run"]["status"] == "stopped"
 
 
+def test_a_reference_that_makes_the_loop_raise_ends_the_run_failed_everywhere(server):
+    """The status, the recording and ``heli report`` agree: the run failed, and why."""
+    with client(server.endpoint) as s:
+        _, err = ask(s, "start", {"duration_s": 10.0})
+        assert err is None
+        wait_running(s)
+        # valid as a config, but its smoothstep divides by zero once the loop evaluates it
+        _, err = ask(s, "reference", {"kind": "steps", "transition_s": 1e-300})
+        assert err is None
+        last = wait_idle(s)["last_run"]
+    assert last["status"] == "failed" and "ZeroDivisionError" in last["reason"], last
+    assert last["samples"] > 0
+    run = read_run(last["recording"])
+    assert run.result["status"] == "failed" and "ZeroDivisionError" in run.result["reason"]
+    assert len(run.samples) == last["samples"]
+
+
 # -- an attached operator: the run lives only as long as the operator's link ------------------
 def attach(endpoint: str, *args: str, env=None) -> subprocess.Popen:
     return subprocess.Popen(
