@@ -6,6 +6,7 @@ A driver reads the measured angles (with its own timestamp), writes two motor vo
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -43,6 +44,11 @@ class VoltageLimits:
 
 #: The real rig's amplifiers (DESIGN §2); the seed's simulation uses ±24 V on both axes.
 RIG_LIMITS = VoltageLimits(-24.0, 24.0, -15.0, 15.0)
+#: The widest pitch envelope a hardware run may have [rad], whatever a config says: the body
+#: cannot pitch beyond its stops at about ±40.5° (it rests on the lower one, CHECK THE UPPER ONE
+#: ON THE RIG), and the envelope must hold the rest position with some margin. 50° is also the
+#: default ``safety.pitch_limit_rad``.
+RIG_PITCH_LIMIT_RAD = math.radians(50.0)
 
 
 @dataclass(frozen=True, slots=True)

@@ -350,6 +350,8 @@ class ServiceConfig(_Section):
     connect: str | None = None  #: a `heli router` to join, e.g. tcp/lab-router:7447
     recordings: str | None = None  #: default: recording.dir
     zenoh_config: str | None = None  #: a Zenoh JSON5 file (auth, TLS, access control)
+    #: the largest request body a command may carry [bytes]; a larger one is refused unread
+    max_body_bytes: Annotated[int, Field(ge=256, le=1 << 20)] = 8192
 
 
 class Config(_Section):
@@ -381,9 +383,13 @@ def describe(err: ValidationError, noun: str = "key") -> str:
     if first["type"] == "missing" and len(loc) < len(first["loc"]):
         return f"'{key}': too few values"
     got = first.get("input")
-    shown = "" if isinstance(got, dict) else f" (got {got!r})"
+    shown = "" if isinstance(got, dict) else f" (got {_clipped(repr(got))})"
     msg = first["msg"].removeprefix("Value error, ")
     return f"'{key}': {msg[0].lower()}{msg[1:]}{shown}"
+
+
+def _clipped(text: str, limit: int = 60) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:

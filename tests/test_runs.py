@@ -5,6 +5,7 @@ Every wait is bounded; every run is stopped or ends by itself before its test re
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from collections.abc import Callable
@@ -14,12 +15,14 @@ from typing import Any
 import pytest
 from conftest import ROOT
 
+from drivers.base import RIG_LIMITS, VoltageLimits
 from heli_service import config
 from heli_service.config import ReferenceConfig
 from heli_service.run.loop import RunControl
 from heli_service.run.plant import open_plant
 from heli_service.run.result import Event, RunInfo, RunResult
-from heli_service.run.schema import EventKind, Status
+from heli_service.run.safety import check_start, tighten_only
+from heli_service.run.schema import EventKind, PlantKind, Status
 from heli_service.service.protocol import (
     RequestError,
     ServiceState,
@@ -27,7 +30,9 @@ from heli_service.service.protocol import (
     StatusReply,
     parse_body,
 )
-from heli_service.service.runs import RunManager
+from heli_service.service.runs import RunManager, start_overrides
+
+RIG_LIMITS_YAW = (RIG_LIMITS.yaw_min, RIG_LIMITS.yaw_max)
 
 RELAXED = ROOT / "tests" / "data" / "relaxed.toml"  # deadline misses are not under test here
 
@@ -84,7 +89,9 @@ class Liveliness:
 class Rig:
     """A RunManager on the simulator, with what it logged, published and tapped."""
 
-    def __init__(self, tmp_path: Path, tap: MemoryTap | None = None, **kw) -> None:
+    def __init__(
+        self, tmp_path: Path, tap: MemoryTap | None = None, config_file: Path = RELAXED, **kw
+    ) -> None:
         self.lines: list[str] = []
         self.published: list[tuple[str, Event]] = []
         self.taps: list[MemoryTap] = []
@@ -98,7 +105,7 @@ class Rig:
         self.manager = RunManager(
             "rig1",
             recordings=tmp_path,
-            load_config=lambda overrides: config.load(RELAXED, overrides),
+            load_config=lambda overrides: config.load(config_file, overrides),
             taps=taps,
             publish=lambda run_id, event: self.published.append((run_id, event)),
             log=self.lines.append,
@@ -319,3 +326,137 @@ def test_close_stops_the_run_and_refuses_new_starts(tmp_path):
     assert last is not None and last.status is Status.STOPPED and last.reason == "test over"
     with pytest.raises(RequestError, match="^the service is shutting down$"):
         start(rig.manager, duration_s=1.0)
+
+
+# -- what a remote start may change ---------------------------------------------------------
+UNSAFE = {
+    "safety.pitch_limit_rad": 1000,
+    "safety.deadline_miss_budget": 1_000_000_000,
+    "plant.limits.pitch_v": [-1e6, 1e6],
+    "controller.u_max": [1e5, 1e5],
+}
+
+
+def test_the_issues_unsafe_overrides_are_refused_with_one_line_naming_the_key(rig):
+    body = {"overrides": UNSAFE}
+    with pytest.raises(RequestError) as refused:
+        rig.manager.start(parse_body(json.dumps(body).encode(), StartRequest))
+    assert str(refused.value).startswith("override 'safety.pitch_limit_rad' loosens")
+    for key, value in UNSAFE.items():  # each one alone, named
+        with pytest.raises(RequestError) as refused:
+            rig.manager.start(StartRequest(overrides={key: value}))
+        message = str(refused.value)
+        assert message.startswith(f"override '{key}' loosens the service's limit")
+        assert "\n" not in message
+    assert rig.manager.status() == StatusReply("rig1", ServiceState.IDLE, None)
+    assert rig.taps == []
+
+
+@pytest.mark.parametrize(
+    "overrides, needle",
+    [
+        ({"recording.dir": "/tmp"}, "override 'recording.dir' may not be set by a remote start"),
+        ({"run.realtime": False}, "override 'run.realtime' may not be set"),
+        ({"plant.serial.port": "/dev/x"}, "override 'plant.serial.port' may not be set"),
+        ({"service": {"rig": "x"}}, "override 'service.rig' may not be set"),
+        ({"safety": {"yaw_limit_rad": 100.0}}, "override 'safety.yaw_limit_rad' loosens"),
+        ({"safety.deadline_miss_window_s": 0.01}, "'safety.deadline_miss_window_s' loosens"),
+        ({"plant.limits.yaw_v": [-30, 1]}, "override 'plant.limits.yaw_v' loosens"),
+        ({"controller.k1": [True, 2]}, "override 'controller.k1': [true, 2] is not of the key's"),
+        ({"controller.gamma_w": "3"}, "override 'controller.gamma_w': \"3\" is not of the key's"),
+    ],
+)
+def test_a_remote_start_may_not_set_or_loosen_the_services_keys(rig, overrides, needle):
+    with pytest.raises(RequestError) as refused:
+        rig.manager.start(StartRequest(overrides=overrides))
+    assert needle in str(refused.value) and "\n" not in str(refused.value), refused.value
+    assert rig.taps == []
+
+
+def test_a_tightening_is_accepted_and_the_run_stays_within_it(rig):
+    """Gains for research, and tighter limits than the service's: the run keeps them."""
+    tight = {
+        "plant.limits.pitch_v": [-8.0, 8.0],
+        "controller.u_max": [8.0, 8.0],
+        "safety": {"pitch_limit_rad": 0.6},
+        "controller.k1": [4.0, 4.0],
+    }
+    start(rig.manager, duration_s=1.0, overrides=tight, x0=(0.5, 0.2, 0.0, 0.0))
+    last = rig.wait_idle().last_run
+    assert last is not None and last.status is Status.COMPLETED, last
+    run = rig.taps[0].result
+    assert run is not None
+    cfg = run.info.config
+    assert cfg.safety.pitch_limit_rad == 0.6 and cfg.controller.k1 == (4.0, 4.0)
+    applied = run.column("u_pitch")
+    assert 7.9 < abs(applied).max() <= 8.0  # it saturated, at 8 V
+
+
+def serial_rig(tmp_path: Path, toml: str) -> Rig:
+    """A RunManager whose service config is ``toml``; its plant must never open (a refusal
+    comes before)."""
+    path = tmp_path / "service.toml"
+    path.write_text(toml)
+
+    def no_plant(cfg):
+        raise AssertionError("the plant was opened")
+
+    return Rig(tmp_path, config_file=path, plant=no_plant)
+
+
+@pytest.mark.parametrize(
+    "toml, body, needle",
+    [
+        (
+            "[plant.limits]\npitch_v = [-30.0, 30.0]\n",
+            {},
+            "plant.limits exceed the rig's amplifiers (pitch [-24, 24] V, yaw [-15, 15] V)",
+        ),
+        ("", {"overrides": {"plant.limits.yaw_v": [-20, 20]}}, "'plant.limits.yaw_v' loosens"),
+        (
+            "[safety]\npitch_limit_rad = 1.2\n",
+            {},
+            "safety.pitch_limit_rad 1.200 exceeds the rig's mechanical range ±0.873 rad",
+        ),
+        ("", {"overrides": {"plant.params.m": 2.0}}, "'plant.params.m' is for the simulator only"),
+    ],
+)
+def test_hardware_keeps_the_rigs_ceilings_whatever_the_config_says(tmp_path, toml, body, needle):
+    rig = serial_rig(tmp_path, toml)
+    try:
+        with pytest.raises(RequestError) as refused:
+            rig.manager.start(StartRequest(plant=PlantKind.SERIAL, **body))
+        assert needle in str(refused.value), refused.value
+    finally:
+        rig.close()
+
+
+def test_a_hardware_run_is_built_within_the_rigs_ceilings():
+    """The config a serial start builds: the rig's voltage limits, tightened as asked."""
+    request = StartRequest(plant=PlantKind.SERIAL, overrides={"plant.limits.pitch_v": [-5, 20]})
+    base = config.load(RELAXED, {"plant.kind": "serial"})
+    cfg = config.load(RELAXED, start_overrides(request, base))
+    tighten_only(base, cfg)
+    check_start(cfg)
+    assert cfg.plant.voltage_limits() == VoltageLimits(-5.0, 20.0, *RIG_LIMITS_YAW)
+
+
+@pytest.mark.parametrize(
+    "body, needle",
+    [
+        (b'{"duration_s": true}', "'duration_s': input should be a valid number (got True)"),
+        (b'{"duration_s": 1e-300}', "shorter than one sample period (0.001 s at 1000 Hz)"),
+        (b'{"x0": [0, 0, 1e308, 0]}', "initial pitch rate 1e+308 rad/s is beyond ±12.566 rad/s"),
+        (b'{"x0": [0, 1e308, 0, 0]}', "initial yaw 1e+308 rad is outside the envelope"),
+        (b'{"seed": 4294967296}', "'seed': input should be less than 4294967296"),
+        (b'{"seed": ' + b"9" * 5000 + b"}", "request body is not JSON (number out of range"),
+        (b'{"overrides": ' + b'{"a": ' * 500 + b"1" + b"}" * 501, "nested too deeply"),
+        (b'{"reference": {"kind": "hold", "pitch_offset": true}}', "'reference.pitch_offset'"),
+    ],
+)
+def test_numbers_in_a_start_are_strict_finite_and_bounded(rig, body, needle):
+    with pytest.raises(RequestError) as refused:
+        rig.manager.start(parse_body(body, StartRequest))
+    message = str(refused.value)
+    assert needle in message and "\n" not in message and len(message) < 200, message
+    assert rig.taps == []

@@ -221,14 +221,66 @@ def test_estop_zeroes_the_next_voltage_and_ends_the_run(server):
         ({"overrides": {"plant.params.m": -1}}, "'plant.params.m'"),
         (b"\xff\x00not json", "not JSON"),
         (b"[1, 2]", "JSON object"),
+        ({"duration_s": True}, "'duration_s': input should be a valid number (got True)"),
+        ({"duration_s": 1e-300}, "shorter than one sample period"),
+        ({"x0": [0, 0, 1e308, 0]}, "initial pitch rate 1e+308 rad/s is beyond"),
+        (b'{"overrides": ' + b"[" * 1000 + b"]" * 1000 + b"}", "nested too deeply"),
+        (b'{"seed": ' + b"7" * 5000 + b"}", "not JSON (number out of range"),
+        ({"overrides": {"recording.dir": "/"}}, "override 'recording.dir' may not be set"),
     ],
 )
 def test_bad_start_bodies_get_error_replies_and_the_service_keeps_serving(server, body, needle):
     with client(server.endpoint) as s:
         ok, err = ask(s, "start", body)
         assert ok is None and err is not None and needle in err, err
+        assert "internal error" not in err and "\n" not in err
         status, err = ask(s, "status")
         assert err is None and status["state"] == "idle"
+
+
+UNSAFE = {
+    "safety.pitch_limit_rad": 1000,
+    "safety.deadline_miss_budget": 1_000_000_000,
+    "plant.limits.pitch_v": [-1e6, 1e6],
+    "controller.u_max": [1e5, 1e5],
+}
+
+
+def test_unsafe_overrides_are_refused_and_a_tightening_holds(server):
+    """The issue's reproduction is refused with one line; a tighter start runs within it."""
+    with client(server.endpoint) as s:
+        ok, err = ask(s, "start", {"overrides": UNSAFE})
+        assert ok is None and err.startswith("override 'safety.pitch_limit_rad' loosens"), err
+        for key, value in UNSAFE.items():
+            _, err = ask(s, "start", {"overrides": {key: value}})
+            assert err.startswith(f"override '{key}' loosens the service's limit"), err
+        tight = {"plant.limits.pitch_v": [-8, 8], "controller.u_max": [8, 8]}
+        ok, err = ask(s, "start", {"duration_s": 1.0, "x0": [0.5, 0, 0, 0], "overrides": tight})
+        assert err is None, err
+        last = wait_idle(s)["last_run"]
+    assert last["status"] == "completed", last
+    applied = read_run(last["recording"]).column("u_pitch")
+    assert 7.9 < abs(applied).max() <= 8.0  # saturated at the tightened limit, never beyond
+
+
+def test_an_oversized_body_is_refused_unread_and_the_service_keeps_serving(tmp_path):
+    small = tmp_path / "small.toml"
+    small.write_text(RELAXED.read_text() + "\n[service]\nmax_body_bytes = 1024\n")
+    srv = Server(tmp_path / "rec", ["--config", str(small)])
+    try:
+        with client(srv.endpoint) as s:
+            for op, size in (("status", 1025), ("start", 1 << 20), ("reference", 100_000)):
+                ok, err = ask(s, op, b" " * size, timeout=10)
+                assert ok is None and err == (
+                    f"request body of {size} bytes on heli/rig1/cmd/{op} exceeds the limit of "
+                    "1024 bytes (service.max_body_bytes)"
+                ), err
+            ok, err = ask(s, "start", b'{"duration_s": 0.5}' + b" " * 1005)  # 1024: allowed
+            assert err is None and ok["started"]
+            assert wait_idle(s)["last_run"]["status"] == "completed"
+    finally:
+        code, _ = srv.stop()
+    assert code == 0
 
 
 def test_second_start_unknown_command_and_reference_limits(server):
@@ -490,6 +542,39 @@ def test_monitor_reads_but_cannot_command(secure_server):
     with client(secure_server.endpoint, "operator", PASSWORDS["operator"]) as s:
         status, _ = ask(s, "status")
         assert status["state"] == "idle" and status["last_run"] is None  # nothing was started
+
+
+def test_a_monitor_may_subscribe_to_everything_and_gets_only_what_it_may_read(secure_server):
+    """What the secure config's comment says: declaring `heli/**` is not refused; alone it
+    delivers nothing (no rule includes it, the service never hears of it); beside a
+    subscriber to a key the monitor may read, it delivers that key's samples, and no more."""
+
+    def one_run() -> None:
+        with client(secure_server.endpoint, "operator", PASSWORDS["operator"]) as s:
+            ok, err = ask(s, "start", {"duration_s": 0.5})
+            assert err is None, err
+            wait_idle(s)
+        time.sleep(0.3)
+
+    def keys(sub) -> set[str]:
+        seen = set()
+        while (sample := sub.try_recv()) is not None:
+            seen.add(str(sample.key_expr))
+        return seen
+
+    with client(secure_server.endpoint, "monitor", PASSWORDS["monitor"]) as watcher:
+        everything = watcher.declare_subscriber("heli/**", zenoh.handlers.FifoChannel(10_000))
+        try:
+            one_run()
+            assert keys(everything) == set()
+            state = watcher.declare_subscriber("heli/rig1/state", zenoh.handlers.FifoChannel(10))
+            try:
+                one_run()
+                assert keys(everything) == {"heli/rig1/state"}
+            finally:
+                state.undeclare()
+        finally:
+            everything.undeclare()
 
 
 def test_operator_can_start_and_monitor_receives(secure_server):

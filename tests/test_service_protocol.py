@@ -11,7 +11,7 @@ import pytest
 
 from heli_service.config import ReferenceConfig
 from heli_service.run.result import Event
-from heli_service.run.schema import EventKind, Status
+from heli_service.run.schema import EventKind, PlantKind, Status
 from heli_service.service.protocol import (
     OPS,
     REPLIES,
@@ -27,12 +27,14 @@ from heli_service.service.protocol import (
     StatusReply,
     Stopped,
     alive_key,
+    check_body_size,
     cmd_key,
     error_body,
     error_message,
     event_key,
     operator_key,
     parse_body,
+    remote_overrides,
     schema_key,
     state_key,
 )
@@ -180,3 +182,54 @@ def test_parse_body_gives_one_line_errors():
         with pytest.raises(RequestError) as refused:
             parse_body(payload, StartRequest)
         assert needle in str(refused.value) and "\n" not in str(refused.value)
+
+
+def test_parse_body_is_strict_and_never_lets_a_parser_error_through():
+    deep = b'{"overrides": ' + b"[" * 1000 + b"]" * 1000 + b"}"
+    for payload, needle in (
+        (b'{"duration_s": true}', "'duration_s': input should be a valid number (got True)"),
+        (b'{"duration_s": "2"}', "'duration_s'"),
+        (b'{"seed": 4294967296}', "'seed': input should be less than 4294967296"),
+        (b'{"seed": 1' + b"0" * 5000 + b"}", "request body is not JSON (number out of range"),
+        (b'{"seed": 1' + b"0" * 4000 + b"}", "(got 1000000000"),
+        (deep, "request body is nested too deeply"),
+        (b"[" * 100_000, "request body is nested too deeply"),
+        (b'{"x0": [0, 0, NaN, 0]}', "'x0'"),
+    ):
+        with pytest.raises(RequestError) as refused:
+            parse_body(payload, StartRequest)
+        message = str(refused.value)
+        assert needle in message and "\n" not in message and len(message) < 200, message
+    assert parse_body(b'{"duration_s": 2, "x0": [0, 0, 1, 2]}', StartRequest).x0 == (0, 0, 1, 2)
+
+
+def test_remote_overrides_are_flattened_and_checked_by_key():
+    flat = remote_overrides(
+        {"controller": {"k1": [1, 2], "model": {"m": 1.1}}, "plant.params.m": 1.2}, PlantKind.SIM
+    )
+    assert flat == {"controller.k1": [1, 2], "controller.model.m": 1.1, "plant.params.m": 1.2}
+    assert remote_overrides({"safety.pitch_limit_rad": 0.1}, PlantKind.SERIAL) == {
+        "safety.pitch_limit_rad": 0.1
+    }
+    for overrides, plant, needle in (
+        ({"run": {"duration_s": 5}}, PlantKind.SIM, "override 'run.duration_s' may not be set"),
+        ({"plant.scale.m": 2}, PlantKind.QUANSER, "'plant.scale.m' is for the simulator only"),
+        ({"controller.nodes": 2.5}, PlantKind.SIM, None),  # the config's validation says why
+        ({"controller.nodes": False}, PlantKind.SIM, "override 'controller.nodes': false is not"),
+    ):
+        if needle is None:
+            remote_overrides(overrides, plant)
+            continue
+        with pytest.raises(RequestError) as refused:
+            remote_overrides(overrides, plant)
+        assert needle in str(refused.value)
+
+
+def test_a_body_over_the_limit_is_refused_naming_the_limit_and_the_key():
+    check_body_size(8192, 8192, "heli/rig1/cmd/start")
+    with pytest.raises(RequestError) as refused:
+        check_body_size(8193, 8192, "heli/rig1/cmd/start")
+    assert str(refused.value) == (
+        "request body of 8193 bytes on heli/rig1/cmd/start exceeds the limit of 8192 bytes "
+        "(service.max_body_bytes)"
+    )

@@ -100,6 +100,7 @@ def serve(
         connect=connect or service_cfg.connect,
         zenoh_config_file=zenoh_file,
         config_file=config_file,
+        max_body_bytes=service_cfg.max_body_bytes,
         log=lambda line: print(f"heli serve: {line}", flush=True),
     )
     _serve_until_signalled(

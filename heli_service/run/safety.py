@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import math
 from collections import deque
+from collections.abc import Callable
 
+from drivers.base import RIG_LIMITS, RIG_PITCH_LIMIT_RAD, VoltageLimits
 from heli_service.config import Config, ReferenceConfig
 from heli_service.errors import ConfigError, SafetyTrip
 
 MAX_SAMPLES = 3_600_000  # 1 h at 1 kHz: the in-memory result stays below ~0.7 GB
+#: The largest initial rate |x0[2]|, |x0[3]| [rad/s]: two turns a second, beyond anything
+#: the rig does (a hard swing of yaw is ~3-8 rad/s); a start far past it is a typo.
+MAX_RATE_RAD_S = 4.0 * math.pi
 
 
 def check_start(cfg: Config) -> None:
@@ -18,25 +23,122 @@ def check_start(cfg: Config) -> None:
     x0 below the simulated mechanical stop is refused by the simulator itself when
     :func:`~heli_service.run.plant.open_plant` builds it, right after this check.
     """
+    check_ceilings(cfg)
     pitch, yaw = cfg.run.x0[0], cfg.run.x0[1]
     s = cfg.safety
     if cfg.plant.kind.hardware:
         pitch = yaw = 0.0
     if abs(pitch) > s.pitch_limit_rad:
         raise ConfigError(
-            f"initial pitch {pitch:.3f} rad is outside the envelope ±{s.pitch_limit_rad:.3f} rad;"
+            f"initial pitch {_angle(pitch)} rad is outside the envelope ±{s.pitch_limit_rad:.3f} rad;"
             " change --x0 or safety.pitch_limit_rad"
         )
     if abs(yaw) > s.yaw_limit_rad:
         raise ConfigError(
-            f"initial yaw {yaw:.3f} rad is outside the envelope ±{s.yaw_limit_rad:.3f} rad;"
+            f"initial yaw {_angle(yaw)} rad is outside the envelope ±{s.yaw_limit_rad:.3f} rad;"
             " change --x0 or safety.yaw_limit_rad"
+        )
+    for name, rate in (("pitch", cfg.run.x0[2]), ("yaw", cfg.run.x0[3])):
+        if abs(rate) > MAX_RATE_RAD_S:
+            raise ConfigError(
+                f"initial {name} rate {rate:.4g} rad/s is beyond ±{MAX_RATE_RAD_S:.3f} rad/s;"
+                " change --x0"
+            )
+    period_s = 1.0 / cfg.run.rate_hz
+    if cfg.run.duration_s < period_s:
+        raise ConfigError(
+            f"duration {cfg.run.duration_s:.4g} s is shorter than one sample period "
+            f"({period_s:g} s at {cfg.run.rate_hz:g} Hz)"
         )
     n = round(cfg.run.duration_s * cfg.run.rate_hz)
     if n > MAX_SAMPLES:
         raise ConfigError(
             f"run.duration_s × run.rate_hz = {n} samples exceeds {MAX_SAMPLES}; shorten the run"
         )
+
+
+def _angle(value: float) -> str:
+    return f"{value:.3f}" if abs(value) < 1e6 else f"{value:.3g}"
+
+
+def check_ceilings(cfg: Config) -> None:
+    """On a hardware plant, refuse limits beyond the rig's own, whatever the config says:
+    voltages within :data:`~drivers.base.RIG_LIMITS`, the pitch envelope within
+    :data:`~drivers.base.RIG_PITCH_LIMIT_RAD`."""
+    if not cfg.plant.kind.hardware:
+        return
+    if not _within(cfg.plant.voltage_limits(), RIG_LIMITS):
+        rig = RIG_LIMITS
+        raise ConfigError(
+            f"plant.limits exceed the rig's amplifiers (pitch [{rig.pitch_min:g}, "
+            f"{rig.pitch_max:g}] V, yaw [{rig.yaw_min:g}, {rig.yaw_max:g}] V)"
+        )
+    if cfg.safety.pitch_limit_rad > RIG_PITCH_LIMIT_RAD:
+        raise ConfigError(
+            f"safety.pitch_limit_rad {cfg.safety.pitch_limit_rad:.3f} exceeds the rig's "
+            f"mechanical range ±{RIG_PITCH_LIMIT_RAD:.3f} rad"
+        )
+
+
+def _within(inner: VoltageLimits, outer: VoltageLimits) -> bool:
+    return (
+        outer.pitch_min <= inner.pitch_min
+        and inner.pitch_max <= outer.pitch_max
+        and outer.yaw_min <= inner.yaw_min
+        and inner.yaw_max <= outer.yaw_max
+    )
+
+
+#: The limits a remote start may only tighten, each with its value in a config and whether
+#: a larger value is tighter (a longer miss window counts more misses against one budget).
+_TIGHTEN_ONLY: dict[str, tuple[Callable[[Config], float], bool]] = {
+    "safety.pitch_limit_rad": (lambda c: c.safety.pitch_limit_rad, False),
+    "safety.yaw_limit_rad": (lambda c: c.safety.yaw_limit_rad, False),
+    "safety.deadline_miss_budget": (lambda c: c.safety.deadline_miss_budget, False),
+    "safety.deadline_miss_window_s": (lambda c: c.safety.deadline_miss_window_s, True),
+    "controller.u_max": (lambda c: c.controller.u_max[0], False),
+    "plant.limits.pitch_v": (lambda c: -c.plant.voltage_limits().pitch_min, False),
+    "plant.limits.yaw_v": (lambda c: -c.plant.voltage_limits().yaw_min, False),
+}
+#: ... and the second component of those that have two (u_max per axis, a limit's max)
+_TIGHTEN_ONLY_2: dict[str, Callable[[Config], float]] = {
+    "controller.u_max": lambda c: c.controller.u_max[1],
+    "plant.limits.pitch_v": lambda c: c.plant.voltage_limits().pitch_max,
+    "plant.limits.yaw_v": lambda c: c.plant.voltage_limits().yaw_max,
+}
+TIGHTEN_ONLY_KEYS: tuple[str, ...] = tuple(_TIGHTEN_ONLY)
+
+
+def tighten_only(base: Config, requested: Config) -> None:
+    """Refuse ``requested`` if it loosens any of the service's limits in ``base``.
+
+    ``base`` is the service's own config (file and command line) for the same plant;
+    ``requested`` is it with a remote start's overrides. Each of :data:`TIGHTEN_ONLY_KEYS`
+    may be smaller in magnitude (the deadline-miss window: longer), never larger; the
+    ConfigError names the key.
+    """
+    for key, (value, larger_is_tighter) in _TIGHTEN_ONLY.items():
+        pairs = [(value(base), value(requested))]
+        if key in _TIGHTEN_ONLY_2:
+            second = _TIGHTEN_ONLY_2[key]
+            pairs.append((second(base), second(requested)))
+        for allowed, asked in pairs:
+            looser = asked < allowed if larger_is_tighter else asked > allowed
+            if looser:
+                raise ConfigError(
+                    f"override '{key}' loosens the service's limit ({_shown(key, base)} → "
+                    f"{_shown(key, requested)}); a remote start may only tighten it"
+                )
+
+
+def _shown(key: str, cfg: Config) -> str:
+    section, _, name = key.rpartition(".")
+    if section == "plant.limits":
+        limits = cfg.plant.voltage_limits()
+        axis = name.removesuffix("_v")
+        return f"[{getattr(limits, f'{axis}_min'):g}, {getattr(limits, f'{axis}_max'):g}]"
+    value = getattr(getattr(cfg, section), name)
+    return f"{list(value)}" if isinstance(value, tuple) else f"{value:g}"
 
 
 def reference_reach(ref: ReferenceConfig) -> tuple[float, float]:

@@ -34,9 +34,10 @@ from typing import Annotated, Any, TypeVar
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from heli_service import config as config_mod
-from heli_service.config import ReferenceConfig
+from heli_service.config import Config, Finite, ReferenceConfig
 from heli_service.errors import ConfigError, HeliError
 from heli_service.run.result import Event, json_safe
+from heli_service.run.safety import TIGHTEN_ONLY_KEYS
 from heli_service.run.schema import COLUMN, NAMES, EventKind, PlantKind, Status, Variant
 
 SCHEMA_NAME = "heli.state.v2"  #: v2: axis suffixes _pitch / _yaw throughout (v_p → v_pitch)
@@ -48,6 +49,7 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_RIG = "rig1"
 
 MAX_DURATION_S = 3600.0
+MAX_SEED = 2**32  #: a seed is below this (numpy's legacy seeds are 32-bit)
 
 
 class Op(StrEnum):
@@ -153,35 +155,131 @@ class _Request(BaseModel):
 
 
 class StartRequest(_Request):
-    """Body of ``cmd/start``; everything optional but checked."""
+    """Body of ``cmd/start``; everything optional but checked, numbers strictly (``true`` is
+    not a duration). What ``overrides`` may set: :func:`remote_overrides`."""
 
     plant: PlantKind = PlantKind.SIM  #: hardware as configured for the rig
     variant: Variant = Variant.PPC
     duration_s: Annotated[float, Field(gt=0, le=MAX_DURATION_S, allow_inf_nan=False)] = 20.0
     reference: ReferenceConfig | None = None
-    x0: tuple[float, float, float, float] | None = None
-    seed: Annotated[int, Field(ge=0)] | None = None
-    overrides: dict[str, Any] = {}  #: any config key, dotted (``controller.k1``)
+    #: [pitch, yaw, pitch rate, yaw rate]; angles within the run's envelope and rates within
+    #: :data:`~heli_service.run.safety.MAX_RATE_RAD_S`, checked with the run's config
+    x0: tuple[Finite, Finite, Finite, Finite] | None = None
+    seed: Annotated[int, Field(ge=0, lt=MAX_SEED)] | None = None
+    overrides: dict[str, Any] = {}  #: dotted config keys (``controller.k1``), see REMOTE_KEYS
     #: run only while the liveliness token ``heli/<rig>/alive/operator/<operator>`` lives:
     #: when it goes (the operator's client closed, crashed or lost its link) the run e-stops
     operator: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")] | None = None
 
 
+#: What a remote start's ``overrides`` may set on any plant (a key, or every key under a
+#: ``prefix.``): the controller's gains, adaptation, network and funnel (research; each
+#: validated like the config file) and when metrics start. ``controller.u_max`` and the
+#: limits of :data:`~heli_service.run.safety.TIGHTEN_ONLY_KEYS` may only be tightened.
+REMOTE_KEYS: tuple[str, ...] = ("controller.", "run.settle_s")
+#: ... and on the simulator only: the simulated plant (on hardware the plant is the rig).
+REMOTE_SIM_KEYS: tuple[str, ...] = (
+    "plant.params.",
+    "plant.scale.",
+    "plant.realism.",
+    "plant.substeps",
+)
+
+
+def _matches(key: str, allowed: tuple[str, ...]) -> bool:
+    return any(key == k or (k.endswith(".") and key.startswith(k)) for k in allowed)
+
+
+def _flatten(overrides: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    flat: dict[str, Any] = {}
+    for key, value in overrides.items():
+        if isinstance(value, dict) and value:
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+_DEFAULTS = Config().model_dump()
+
+
+def _like(key: str) -> Any:
+    """The default value at dotted ``key`` (its type is what an override must have)."""
+    if key.startswith("plant.limits."):
+        return (0.0, 0.0)
+    value: Any = _DEFAULTS
+    for part in key.split("."):
+        if not isinstance(value, dict) or part not in value:
+            return None  # not a config key: the config's validation names it
+        value = value[part]
+    return value
+
+
+def _same_kind(value: Any, like: Any) -> bool:
+    if isinstance(like, bool):
+        return isinstance(value, bool)
+    if isinstance(like, int | float):
+        return isinstance(value, int | float) and not isinstance(value, bool)
+    if isinstance(like, tuple | list):
+        return isinstance(value, list) and all(_same_kind(v, like[0]) for v in value)
+    return True  # strings, enums, nested sections: the config's validation checks them
+
+
+def remote_overrides(overrides: Mapping[str, Any], plant: PlantKind) -> dict[str, Any]:
+    """A remote start's ``overrides``, flattened to dotted keys, or a RequestError naming the
+    first key a remote start may not set (or whose value is of the wrong type)."""
+    flat = _flatten(overrides)
+    for key, value in flat.items():
+        shown = key if len(key) <= 80 else key[:77] + "..."
+        if _matches(key, REMOTE_SIM_KEYS) and plant.hardware:
+            raise RequestError(f"override '{shown}' is for the simulator only, not {plant}")
+        if not (
+            key in TIGHTEN_ONLY_KEYS or _matches(key, REMOTE_KEYS) or _matches(key, REMOTE_SIM_KEYS)
+        ):
+            raise RequestError(
+                f"override '{shown}' may not be set by a remote start (it may set "
+                f"{', '.join(k + '*' if k.endswith('.') else k for k in REMOTE_KEYS)}, "
+                f"on sim {', '.join(k + '*' if k.endswith('.') else k for k in REMOTE_SIM_KEYS)}"
+                f", and tighten {', '.join(TIGHTEN_ONLY_KEYS)}; the rest is the service's config)"
+            )
+        like = _like(key)
+        if like is not None and not _same_kind(value, like):
+            got = json.dumps(value)
+            got = got if len(got) <= 40 else got[:37] + "..."
+            raise RequestError(f"override '{shown}': {got} is not of the key's type")
+    return flat
+
+
+def check_body_size(size: int, limit: int, key: str) -> None:
+    """Refuse a request body over ``limit`` bytes before anything reads it."""
+    if size > limit:
+        raise RequestError(
+            f"request body of {size} bytes on {key} exceeds the limit of {limit} bytes "
+            "(service.max_body_bytes)"
+        )
+
+
 def parse_body(payload: bytes | None, model: type[Body]) -> Body:
-    """JSON bytes → a validated request, or a RequestError naming what is wrong."""
+    """JSON bytes → a validated request, or a RequestError naming what is wrong.
+
+    Strict JSON validation: numbers must be JSON numbers (not ``true``, not strings), no
+    NaN or inf where the field forbids it; a body nested deeper than the parser's limit
+    (200) or with an integer beyond 4300 digits is refused as not JSON.
+    """
     text = b"" if payload is None else payload
     if not text.strip():
-        data: Any = {}
-    else:
-        try:
-            data = json.loads(text)
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise RequestError(f"request body is not JSON ({exc})") from None
-    if not isinstance(data, dict):
-        raise RequestError("request body must be a JSON object")
+        text = b"{}"
     try:
-        return model.model_validate(data)
+        return model.model_validate_json(text, strict=True)
     except ValidationError as exc:
+        first = exc.errors()[0]
+        if first["type"] == "json_invalid":
+            why = first["msg"].removeprefix("Invalid JSON: ")
+            if "recursion limit" in why:
+                raise RequestError(f"request body is nested too deeply ({why})") from None
+            raise RequestError(f"request body is not JSON ({why})") from None
+        if first["type"] == "model_type" and not first["loc"]:
+            raise RequestError("request body must be a JSON object") from None
         raise RequestError(config_mod.describe(exc, noun="field")) from None
 
 

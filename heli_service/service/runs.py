@@ -22,7 +22,7 @@ from heli_service.errors import HeliError
 from heli_service.run.loop import RunControl, Tap, run_experiment
 from heli_service.run.plant import open_plant
 from heli_service.run.result import Event, RunInfo, Scalar, new_run_info
-from heli_service.run.safety import check_reference, check_start
+from heli_service.run.safety import check_reference, check_start, tighten_only
 from heli_service.run.schema import EventKind, Status, Variant
 from heli_service.service.protocol import (
     LastRun,
@@ -35,6 +35,7 @@ from heli_service.service.protocol import (
     StartRequest,
     StatusReply,
     Stopped,
+    remote_overrides,
 )
 
 
@@ -80,15 +81,32 @@ class RigState:
     closing: bool = False
 
 
-def start_overrides(request: StartRequest) -> dict[str, Any]:
-    """The config overrides a start request stands for (a service run is always real time)."""
-    overrides: dict[str, Any] = dict(request.overrides)
+def base_overrides(request: StartRequest) -> dict[str, Any]:
+    """The service's own config for the request's plant: what its limits are checked against."""
+    return {"plant.kind": request.plant}
+
+
+def start_overrides(request: StartRequest, base: Config) -> dict[str, Any]:
+    """The config overrides a start request stands for (a service run is always real time);
+    RequestError for an override a remote start may not set (:func:`remote_overrides`).
+
+    ``base`` is the service's own config for the request's plant: a request that sets the
+    voltage limit of one axis keeps the other axis's limit from it (on hardware the rig's).
+    """
+    overrides = remote_overrides(request.overrides, request.plant)
+    if any(key.startswith("plant.limits.") for key in overrides):
+        limits = base.plant.voltage_limits()
+        overrides = {
+            "plant.limits.pitch_v": [limits.pitch_min, limits.pitch_max],
+            "plant.limits.yaw_v": [limits.yaw_min, limits.yaw_max],
+            **overrides,
+        }
     overrides.update(
         {
             "run.global_ppc": request.variant is Variant.PPC,
             "run.duration_s": request.duration_s,
             "run.realtime": True,
-            "plant.kind": request.plant,
+            **base_overrides(request),
         }
     )
     if request.x0 is not None:
@@ -139,9 +157,15 @@ class RunManager:
 
     # -- start --------------------------------------------------------------------------------
     def start(self, request: StartRequest) -> Started:
-        """Check the request, reserve the rig, open the plant, and start the run's thread."""
+        """Check the request, reserve the rig, open the plant, and start the run's thread.
+
+        The run's limits are the service's own (its config for this plant) or tighter ones
+        the request asked for (:func:`~heli_service.run.safety.tighten_only`).
+        """
         try:
-            cfg = self._load_config(start_overrides(request))
+            base = self._load_config(base_overrides(request))
+            cfg = self._load_config(start_overrides(request, base))
+            tighten_only(base, cfg)
             check_reference(cfg.reference, cfg)
             check_start(cfg)
         except HeliError as exc:

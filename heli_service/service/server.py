@@ -18,7 +18,7 @@ from pathlib import Path
 import zenoh
 
 from heli_service import config as config_mod
-from heli_service.config import Config
+from heli_service.config import Config, ServiceConfig
 from heli_service.errors import HeliError
 from heli_service.record.writer import Recorder
 from heli_service.run.loop import RunControl, Tap
@@ -29,6 +29,7 @@ from heli_service.service.protocol import (
     RequestError,
     StartRequest,
     alive_key,
+    check_body_size,
     cmd_key,
     error_body,
     operator_key,
@@ -109,6 +110,7 @@ class Service:
         connect: str | None = None,
         zenoh_config_file: Path | None = None,
         config_file: Path | None = None,
+        max_body_bytes: int = ServiceConfig().max_body_bytes,
         log: Callable[[str], None] | None = None,
     ) -> None:
         #: called with one line per run transition (``heli serve`` prints them)
@@ -119,6 +121,7 @@ class Service:
         self.connect = connect  #: a router to join (several rigs behind one address), or None
         self.recordings = recordings
         self.zenoh_config_file = zenoh_config_file
+        self.max_body_bytes = max_body_bytes  #: a larger request body is refused unread
         self.ready = threading.Event()
         self._shutdown = threading.Event()
         self._reason = "service shutting down"
@@ -203,20 +206,29 @@ class Service:
         op_name = str(query.key_expr).rsplit("/", 1)[-1]
         if op_name in SLOW_OPS:
             worker = threading.Thread(
-                target=reply_to, args=(manager, query), name=f"heli-{op_name}", daemon=True
+                target=reply_to,
+                args=(manager, query, self.max_body_bytes),
+                name=f"heli-{op_name}",
+                daemon=True,
             )
             self._workers = [w for w in self._workers if w.is_alive()] + [worker]
             worker.start()
         else:
-            reply_to(manager, query)
+            reply_to(manager, query, self.max_body_bytes)
 
 
-def reply_to(manager: RunManager, query: zenoh.Query) -> None:
-    """Carry out the query's command and reply (an error reply with one line if refused)."""
+def reply_to(manager: RunManager, query: zenoh.Query, max_body_bytes: int) -> None:
+    """Carry out the query's command and reply (an error reply with one line if refused).
+
+    A body over ``max_body_bytes`` is refused before it is copied or parsed: within the
+    limit, parsing and validating take microseconds, off the control thread.
+    """
     with query:
         key = str(query.key_expr)
-        payload = query.payload.to_bytes() if query.payload is not None else None
         try:
+            size = 0 if query.payload is None else len(query.payload)
+            check_body_size(size, max_body_bytes, key)
+            payload = query.payload.to_bytes() if query.payload is not None else None
             reply = handle(manager, Op.parse(key.rsplit("/", 1)[-1]), payload)
         except HeliError as exc:
             query.reply_err(error_body(str(exc)))
