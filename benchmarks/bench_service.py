@@ -50,10 +50,15 @@ def cmd(endpoint: str, op: str, *args: str) -> dict:
     return json.loads(done.stdout)
 
 
-def service_run(duration_s: float, folder: Path, overrides: dict) -> dict:
+def service_run(duration_s: float, folder: Path, service_toml: str) -> dict:
+    """One run of ``heli serve`` configured by ``service_toml`` (its own config: a remote
+    start may not set the priority nor lift the budget)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
+    service_cfg = folder / "service.toml"
+    service_cfg.write_text(service_toml)
     serve = subprocess.Popen(
-        [HELI, "serve", "--listen", endpoint, "--recordings", str(folder)],
+        [HELI, "serve", "--listen", endpoint, "--recordings", str(folder)]
+        + ["--config", str(service_cfg)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -78,14 +83,7 @@ def service_run(duration_s: float, folder: Path, overrides: dict) -> dict:
             text=True,
         )
         assert monitor.stderr.readline().startswith("monitor: subscribed")
-        started = cmd(
-            endpoint,
-            "start",
-            "--duration",
-            str(duration_s),
-            "--body",
-            json.dumps({"overrides": overrides}),
-        )
+        started = cmd(endpoint, "start", "--duration", str(duration_s))
         received = sum(1 for _ in monitor.stdout)
         monitor.wait(30)
         while (status := cmd(endpoint, "status"))["state"] != "idle":
@@ -104,16 +102,16 @@ def main() -> None:
     args = parser.parse_args()
     from heli_service.record.readback import read_run
 
-    overrides: dict = {"run.realtime_priority": args.priority}
+    service_toml = f"[run]\nrealtime_priority = {args.priority}\n"
     if args.no_budget:
-        overrides["safety.deadline_miss_budget"] = 10**9
+        service_toml += "[safety]\ndeadline_miss_budget = 1000000000\n"
     print(
         f"heli serve benchmark: {args.duration:g} s at 1 kHz, {os.cpu_count()} CPUs, "
         f"load avg {', '.join(f'{x:.2f}' for x in os.getloadavg())}, "
-        f"{'beside a CPU hog' if args.hog else 'no other load'}, overrides {overrides}"
+        f"{'beside a CPU hog' if args.hog else 'no other load'}, service config {service_toml.strip().replace(chr(10), ' ')!r}"
     )
     with cpu_hog(args.hog), tempfile.TemporaryDirectory() as tmp:
-        out = service_run(args.duration, Path(tmp), overrides)
+        out = service_run(args.duration, Path(tmp), service_toml)
         last = out["status"]["last_run"]
         run = read_run(last["recording"])
     lateness_us = run.column("lateness_s") * 1e6

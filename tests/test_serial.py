@@ -211,22 +211,19 @@ def test_a_port_that_is_not_a_device(tmp_path, cli_env):
 
 
 def test_serve_runs_on_the_serial_plant(emulator, tmp_path):
-    """`heli serve` starts a run on the emulated rig as it does on the simulator."""
-    from test_service import Server, ask, client, wait_idle
+    """`heli serve` starts a run on the emulated rig as it does on the simulator; the port is
+    the service's config (a remote start may not name a device)."""
+    from test_service import RELAXED, Server, ask, client, wait_idle
 
     device = emulator()
-    srv = Server(tmp_path / "recordings")
+    service_cfg = tmp_path / "service.toml"
+    service_cfg.write_text(f"{RELAXED.read_text()}\n[plant.serial]\nport = {device.port!r}\n")
+    srv = Server(tmp_path / "recordings", ["--config", str(service_cfg)])
     try:
         with client(srv.endpoint) as s:
-            ok, err = ask(
-                s,
-                "start",
-                {
-                    "plant": "serial",
-                    "duration_s": 3.0,
-                    "overrides": {"plant.serial.port": device.port},
-                },
-            )
+            _, err = ask(s, "start", {"plant": "serial", "overrides": {"plant.serial.port": "/x"}})
+            assert err.startswith("override 'plant.serial.port' may not be set"), err
+            ok, err = ask(s, "start", {"plant": "serial", "duration_s": 3.0})
             assert err is None, err
             last = wait_idle(s)["last_run"]
     finally:
