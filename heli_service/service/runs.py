@@ -9,6 +9,7 @@ the lock, opens the plant and looks for its operator outside it, then publishes 
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -79,6 +80,12 @@ class RigState:
     current: CurrentRun | None = None
     last: LastRun | None = None
     closing: bool = False
+
+
+#: a status reuses loop statistics this recent [s]: computing them (two percentiles over the
+#: last 65 536 samples) holds the GIL ~1 ms, a deadline miss of a 1 kHz loop that wakes then,
+#: and a burst of status queries must not cost one each (benchmarks/bench_bodies.py)
+STATUS_STATS_AGE_S = 0.25
 
 
 def base_overrides(request: StartRequest) -> dict[str, Any]:
@@ -154,6 +161,7 @@ class RunManager:
         self._lock = threading.Lock()
         self._state = RigState()
         self._threads: list[threading.Thread] = []
+        self._stats: tuple[float, str, dict[str, float | int]] = (-math.inf, "", {})
 
     # -- start --------------------------------------------------------------------------------
     def start(self, request: StartRequest) -> Started:
@@ -333,9 +341,18 @@ class RunManager:
                 run.config.run.duration_s,
                 str(run.recording),
                 run.operator,
-                dict(self._loop_stats()) if run.launched else {},
+                self._recent_loop_stats(run.run_id) if run.launched else {},
             ),
         )
+
+    def _recent_loop_stats(self, run_id: str) -> dict[str, float | int]:
+        """The run's loop statistics, computed at most every STATUS_STATS_AGE_S."""
+        at, of, stats = self._stats
+        now = time.monotonic()
+        if of != run_id or now - at >= STATUS_STATS_AGE_S:
+            stats = dict(self._loop_stats())
+            self._stats = (now, run_id, stats)
+        return dict(stats)
 
     # -- life cycle ---------------------------------------------------------------------------
     def close(self, reason: str = "service shutting down") -> None:

@@ -41,6 +41,10 @@ from heli_service.service.runs import OperatorWatch, RunManager, TapsFactory, Wa
 from heli_service.service.telemetry import Telemetry, open_session, zenoh_config
 
 POLL_S = 0.005  # how often the command thread looks for queries
+#: the command thread's pause after each query: it lets go of the GIL, so a control loop that
+#: wakes meanwhile waits at most one query's work (~0.1-0.3 ms), not the 5 ms switch interval
+#: a busy thread holds it for; a burst drains at ~700 queries/s (benchmarks/bench_bodies.py)
+COMMAND_GAP_S = 0.001
 OPERATOR_LOOKUP_S = 1.0  # how long a start waits to see its operator's liveliness token
 #: ops that wait for I/O (a plant's handshake, a run's end): answered on their own thread
 SLOW_OPS = (Op.START, Op.STOP, Op.ESTOP)
@@ -186,6 +190,7 @@ class Service:
                 if query is not None:
                     busy = True
                     self._command(manager, query)
+                    self._shutdown.wait(COMMAND_GAP_S)
                 query = schemas.try_recv()
                 if query is not None:
                     busy = True
