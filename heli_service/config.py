@@ -253,6 +253,9 @@ class ControllerConfig(_Section):
         )
 
 
+MAX_MOVES = 64  #: the most set-points a ``steps`` reference may have
+
+
 class ReferenceConfig(_Section):
     """``sine`` (the paper's), ``steps`` (smooth moves between set-points) or ``hold``."""
 
@@ -262,9 +265,10 @@ class ReferenceConfig(_Section):
     frequency_rad_s: NonNegative = 1.0
     pitch_offset: Finite = 0.0
     yaw_offset: Finite = 0.0
-    times_s: list[NonNegative] = [1.0]
-    pitch: list[Finite] = [0.2]
-    yaw: list[Finite] = [0.3]
+    #: at most MAX_MOVES moves: the loop sums every move passed each sample (~0.25 µs each)
+    times_s: Annotated[list[NonNegative], Field(max_length=MAX_MOVES)] = [1.0]
+    pitch: Annotated[list[Finite], Field(max_length=MAX_MOVES)] = [0.2]
+    yaw: Annotated[list[Finite], Field(max_length=MAX_MOVES)] = [0.3]
     transition_s: Positive = 1.0
 
     @model_validator(mode="after")

@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-from heli_service.config import ReferenceConfig
+from heli_service.config import MAX_MOVES, ReferenceConfig
 from heli_service.run.result import Event
 from heli_service.run.schema import EventKind, PlantKind, Status
 from heli_service.service.protocol import (
@@ -18,6 +18,7 @@ from heli_service.service.protocol import (
     EventMessage,
     LastRun,
     Op,
+    ReferenceRequest,
     ReferenceSet,
     RequestError,
     RunStatus,
@@ -233,3 +234,12 @@ def test_a_body_over_the_limit_is_refused_naming_the_limit_and_the_key():
         "request body of 8193 bytes on heli/rig1/cmd/start exceeds the limit of 8192 bytes "
         "(service.max_body_bytes)"
     )
+
+
+def test_a_steps_reference_has_at_most_max_moves():
+    moves = {"kind": "steps", "times_s": [1.0] * MAX_MOVES, "pitch": [0.1] * MAX_MOVES}
+    moves["yaw"] = [0.2] * MAX_MOVES
+    assert len(parse_body(json.dumps(moves).encode(), ReferenceRequest).times_s) == MAX_MOVES
+    more = {key: value * 2 if isinstance(value, list) else value for key, value in moves.items()}
+    with pytest.raises(RequestError, match="^'times_s': list should have at most 64 items"):
+        parse_body(json.dumps(more).encode(), ReferenceRequest)
