@@ -30,7 +30,7 @@ from heli_service.service.protocol import (
     StatusReply,
     parse_body,
 )
-from heli_service.service.runs import RunManager, start_overrides
+from heli_service.service.runs import STATUS_STATS_AGE_S, RunManager, start_overrides
 
 RIG_LIMITS_YAW = (RIG_LIMITS.yaw_min, RIG_LIMITS.yaw_max)
 
@@ -460,3 +460,25 @@ def test_numbers_in_a_start_are_strict_finite_and_bounded(rig, body, needle):
     message = str(refused.value)
     assert needle in message and "\n" not in message and len(message) < 200, message
     assert rig.taps == []
+
+
+def test_a_burst_of_status_computes_the_loop_statistics_once(tmp_path):
+    """Computing them holds the GIL ~1 ms: a burst of status queries reuses them."""
+    calls: list[float] = []
+
+    def loop_stats() -> dict[str, float | int]:
+        calls.append(time.monotonic())
+        return {"samples": len(calls)}
+
+    rig = Rig(tmp_path, loop_stats=loop_stats)
+    try:
+        start(rig.manager, duration_s=5.0)
+        rig.wait_running()
+        before = len(calls)
+        replies = [rig.manager.status() for _ in range(200)]
+        assert len(calls) - before <= 2  # one, or two across a STATUS_STATS_AGE_S boundary
+        assert all(r.run is not None and r.run.loop["samples"] >= 1 for r in replies)
+        time.sleep(STATUS_STATS_AGE_S)
+        assert rig.manager.status().run.loop["samples"] == len(calls)  # fresh again
+    finally:
+        rig.close()
