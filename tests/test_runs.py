@@ -482,3 +482,17 @@ def test_a_burst_of_status_computes_the_loop_statistics_once(tmp_path):
         assert rig.manager.status().run.loop["samples"] == len(calls)  # fresh again
     finally:
         rig.close()
+
+
+def test_status_does_not_keep_loop_statistics_of_no_samples(tmp_path):
+    """A status just after launch (no statistics yet) does not hide the next ones."""
+    stats: dict[str, float | int] = {"samples": 0}
+    rig = Rig(tmp_path, loop_stats=lambda: dict(stats))
+    try:
+        start(rig.manager, duration_s=5.0)
+        rig.wait_running()
+        assert rig.manager.status().run.loop == {"samples": 0}
+        stats.update(samples=5, lateness_p99_s=1e-5)
+        assert rig.manager.status().run.loop["lateness_p99_s"] == 1e-5  # within 0.25 s
+    finally:
+        rig.close()

@@ -346,10 +346,11 @@ class RunManager:
         )
 
     def _recent_loop_stats(self, run_id: str) -> dict[str, float | int]:
-        """The run's loop statistics, computed at most every STATUS_STATS_AGE_S."""
+        """The run's loop statistics, computed at most every STATUS_STATS_AGE_S (none yet:
+        computed again, it is cheap and the first samples are coming)."""
         at, of, stats = self._stats
         now = time.monotonic()
-        if of != run_id or now - at >= STATUS_STATS_AGE_S:
+        if of != run_id or now - at >= STATUS_STATS_AGE_S or not stats.get("samples"):
             stats = dict(self._loop_stats())
             self._stats = (now, run_id, stats)
         return dict(stats)
