@@ -253,6 +253,9 @@ class ControllerConfig(_Section):
         )
 
 
+MAX_MOVES = 64  #: the most set-points a ``steps`` reference may have
+
+
 class ReferenceConfig(_Section):
     """``sine`` (the paper's), ``steps`` (smooth moves between set-points) or ``hold``."""
 
@@ -262,9 +265,10 @@ class ReferenceConfig(_Section):
     frequency_rad_s: NonNegative = 1.0
     pitch_offset: Finite = 0.0
     yaw_offset: Finite = 0.0
-    times_s: list[NonNegative] = [1.0]
-    pitch: list[Finite] = [0.2]
-    yaw: list[Finite] = [0.3]
+    #: at most MAX_MOVES moves: the loop sums every move passed each sample (~0.25 µs each)
+    times_s: Annotated[list[NonNegative], Field(max_length=MAX_MOVES)] = [1.0]
+    pitch: Annotated[list[Finite], Field(max_length=MAX_MOVES)] = [0.2]
+    yaw: Annotated[list[Finite], Field(max_length=MAX_MOVES)] = [0.3]
     transition_s: Positive = 1.0
 
     @model_validator(mode="after")
@@ -359,6 +363,8 @@ class ServiceConfig(_Section):
     connect: str | None = None  #: a `heli router` to join, e.g. tcp/lab-router:7447
     recordings: str | None = None  #: default: recording.dir
     zenoh_config: str | None = None  #: a Zenoh JSON5 file (auth, TLS, access control)
+    #: the largest request body a command may carry [bytes]; a larger one is refused unread
+    max_body_bytes: Annotated[int, Field(ge=256, le=1 << 20)] = 8192
 
 
 class Config(_Section):
@@ -390,9 +396,13 @@ def describe(err: ValidationError, noun: str = "key") -> str:
     if first["type"] == "missing" and len(loc) < len(first["loc"]):
         return f"'{key}': too few values"
     got = first.get("input")
-    shown = "" if isinstance(got, dict) else f" (got {got!r})"
+    shown = "" if isinstance(got, dict) else f" (got {_clipped(repr(got))})"
     msg = first["msg"].removeprefix("Value error, ")
     return f"'{key}': {msg[0].lower()}{msg[1:]}{shown}"
+
+
+def _clipped(text: str, limit: int = 60) -> str:
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:

@@ -9,6 +9,7 @@ the lock, opens the plant and looks for its operator outside it, then publishes 
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -22,7 +23,7 @@ from heli_service.errors import HeliError
 from heli_service.run.loop import RunControl, Tap, run_experiment
 from heli_service.run.plant import open_plant
 from heli_service.run.result import Event, RunInfo, Scalar, new_run_info
-from heli_service.run.safety import check_reference, check_start
+from heli_service.run.safety import check_reference, check_start, tighten_only
 from heli_service.run.schema import EventKind, Status, Variant
 from heli_service.service.protocol import (
     LastRun,
@@ -35,6 +36,7 @@ from heli_service.service.protocol import (
     StartRequest,
     StatusReply,
     Stopped,
+    remote_overrides,
 )
 
 
@@ -80,15 +82,38 @@ class RigState:
     closing: bool = False
 
 
-def start_overrides(request: StartRequest) -> dict[str, Any]:
-    """The config overrides a start request stands for (a service run is always real time)."""
-    overrides: dict[str, Any] = dict(request.overrides)
+#: a status reuses loop statistics this recent [s]: computing them (two percentiles over the
+#: last 65 536 samples) holds the GIL ~1 ms, a deadline miss of a 1 kHz loop that wakes then,
+#: and a burst of status queries must not cost one each (benchmarks/bench_bodies.py)
+STATUS_STATS_AGE_S = 0.25
+
+
+def base_overrides(request: StartRequest) -> dict[str, Any]:
+    """The service's own config for the request's plant: what its limits are checked against."""
+    return {"plant.kind": request.plant}
+
+
+def start_overrides(request: StartRequest, base: Config) -> dict[str, Any]:
+    """The config overrides a start request stands for (a service run is always real time);
+    RequestError for an override a remote start may not set (:func:`remote_overrides`).
+
+    ``base`` is the service's own config for the request's plant: a request that sets the
+    voltage limit of one axis keeps the other axis's limit from it (on hardware the rig's).
+    """
+    overrides = remote_overrides(request.overrides, request.plant)
+    if any(key.startswith("plant.limits.") for key in overrides):
+        limits = base.plant.voltage_limits()
+        overrides = {
+            "plant.limits.pitch_v": [limits.pitch_min, limits.pitch_max],
+            "plant.limits.yaw_v": [limits.yaw_min, limits.yaw_max],
+            **overrides,
+        }
     overrides.update(
         {
             "run.global_ppc": request.variant is Variant.PPC,
             "run.duration_s": request.duration_s,
             "run.realtime": True,
-            "plant.kind": request.plant,
+            **base_overrides(request),
         }
     )
     if request.x0 is not None:
@@ -136,12 +161,19 @@ class RunManager:
         self._lock = threading.Lock()
         self._state = RigState()
         self._threads: list[threading.Thread] = []
+        self._stats: tuple[float, str, dict[str, float | int]] = (-math.inf, "", {})
 
     # -- start --------------------------------------------------------------------------------
     def start(self, request: StartRequest) -> Started:
-        """Check the request, reserve the rig, open the plant, and start the run's thread."""
+        """Check the request, reserve the rig, open the plant, and start the run's thread.
+
+        The run's limits are the service's own (its config for this plant) or tighter ones
+        the request asked for (:func:`~heli_service.run.safety.tighten_only`).
+        """
         try:
-            cfg = self._load_config(start_overrides(request))
+            base = self._load_config(base_overrides(request))
+            cfg = self._load_config(start_overrides(request, base))
+            tighten_only(base, cfg)
             check_reference(cfg.reference, cfg)
             check_start(cfg)
         except HeliError as exc:
@@ -309,9 +341,19 @@ class RunManager:
                 run.config.run.duration_s,
                 str(run.recording),
                 run.operator,
-                dict(self._loop_stats()) if run.launched else {},
+                self._recent_loop_stats(run.run_id) if run.launched else {},
             ),
         )
+
+    def _recent_loop_stats(self, run_id: str) -> dict[str, float | int]:
+        """The run's loop statistics, computed at most every STATUS_STATS_AGE_S (none yet:
+        computed again, it is cheap and the first samples are coming)."""
+        at, of, stats = self._stats
+        now = time.monotonic()
+        if of != run_id or now - at >= STATUS_STATS_AGE_S or not stats.get("samples"):
+            stats = dict(self._loop_stats())
+            self._stats = (now, run_id, stats)
+        return dict(stats)
 
     # -- life cycle ---------------------------------------------------------------------------
     def close(self, reason: str = "service shutting down") -> None:

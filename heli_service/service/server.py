@@ -18,7 +18,7 @@ from pathlib import Path
 import zenoh
 
 from heli_service import config as config_mod
-from heli_service.config import Config
+from heli_service.config import Config, ServiceConfig
 from heli_service.errors import HeliError
 from heli_service.record.writer import Recorder
 from heli_service.run.loop import RunControl, Tap
@@ -29,6 +29,7 @@ from heli_service.service.protocol import (
     RequestError,
     StartRequest,
     alive_key,
+    check_body_size,
     cmd_key,
     error_body,
     operator_key,
@@ -40,6 +41,10 @@ from heli_service.service.runs import OperatorWatch, RunManager, TapsFactory, Wa
 from heli_service.service.telemetry import Telemetry, open_session, zenoh_config
 
 POLL_S = 0.005  # how often the command thread looks for queries
+#: the command thread's pause after each query: it lets go of the GIL, so a control loop that
+#: wakes meanwhile waits at most one query's work (~0.1-0.3 ms), not the 5 ms switch interval
+#: a busy thread holds it for; a burst drains at ~700 queries/s (benchmarks/bench_bodies.py)
+COMMAND_GAP_S = 0.001
 OPERATOR_LOOKUP_S = 1.0  # how long a start waits to see its operator's liveliness token
 #: ops that wait for I/O (a plant's handshake, a run's end): answered on their own thread
 SLOW_OPS = (Op.START, Op.STOP, Op.ESTOP)
@@ -109,6 +114,7 @@ class Service:
         connect: str | None = None,
         zenoh_config_file: Path | None = None,
         config_file: Path | None = None,
+        max_body_bytes: int = ServiceConfig().max_body_bytes,
         log: Callable[[str], None] | None = None,
     ) -> None:
         #: called with one line per run transition (``heli serve`` prints them)
@@ -119,6 +125,7 @@ class Service:
         self.connect = connect  #: a router to join (several rigs behind one address), or None
         self.recordings = recordings
         self.zenoh_config_file = zenoh_config_file
+        self.max_body_bytes = max_body_bytes  #: a larger request body is refused unread
         self.ready = threading.Event()
         self._shutdown = threading.Event()
         self._reason = "service shutting down"
@@ -183,6 +190,7 @@ class Service:
                 if query is not None:
                     busy = True
                     self._command(manager, query)
+                    self._shutdown.wait(COMMAND_GAP_S)
                 query = schemas.try_recv()
                 if query is not None:
                     busy = True
@@ -203,20 +211,29 @@ class Service:
         op_name = str(query.key_expr).rsplit("/", 1)[-1]
         if op_name in SLOW_OPS:
             worker = threading.Thread(
-                target=reply_to, args=(manager, query), name=f"heli-{op_name}", daemon=True
+                target=reply_to,
+                args=(manager, query, self.max_body_bytes),
+                name=f"heli-{op_name}",
+                daemon=True,
             )
             self._workers = [w for w in self._workers if w.is_alive()] + [worker]
             worker.start()
         else:
-            reply_to(manager, query)
+            reply_to(manager, query, self.max_body_bytes)
 
 
-def reply_to(manager: RunManager, query: zenoh.Query) -> None:
-    """Carry out the query's command and reply (an error reply with one line if refused)."""
+def reply_to(manager: RunManager, query: zenoh.Query, max_body_bytes: int) -> None:
+    """Carry out the query's command and reply (an error reply with one line if refused).
+
+    A body over ``max_body_bytes`` is refused before it is copied or parsed: within the
+    limit, parsing and validating take microseconds, off the control thread.
+    """
     with query:
         key = str(query.key_expr)
-        payload = query.payload.to_bytes() if query.payload is not None else None
         try:
+            size = 0 if query.payload is None else len(query.payload)
+            check_body_size(size, max_body_bytes, key)
+            payload = query.payload.to_bytes() if query.payload is not None else None
             reply = handle(manager, Op.parse(key.rsplit("/", 1)[-1]), payload)
         except HeliError as exc:
             query.reply_err(error_body(str(exc)))
