@@ -237,24 +237,50 @@ def test_a_bad_start_is_refused_with_one_line_and_the_rig_stays_idle(rig, body, 
     assert rig.taps == []  # nothing was opened
 
 
-def test_a_run_that_raises_is_reported_as_failed(tmp_path):
+def test_a_run_whose_loop_raises_ends_failed_with_its_samples(tmp_path):
     def breaks(n: int) -> None:
         if n == 50:
             raise RuntimeError("tap broke")
 
-    rig = Rig(tmp_path, tap=MemoryTap(breaks))
+    tap = MemoryTap(breaks)
+    rig = Rig(tmp_path, tap=tap)
     try:
         run_id = start(rig.manager, duration_s=5.0)
         last = rig.wait_idle().last_run
     finally:
         rig.close()
     assert last is not None and last.run_id == run_id and last.status is Status.FAILED
-    assert last.reason == "RuntimeError: tap broke" and last.recording is None
+    assert last.reason == "RuntimeError: tap broke" and last.samples == 49
+    assert tap.result is not None and tap.result.status is Status.FAILED  # the taps were closed
+    assert (
+        tap.events[-1].kind is EventKind.RUN_STOPPED and tap.events[-1].data["status"] == "failed"
+    )
+    assert rig.published == []  # the loop told its taps itself
+    assert rig.lines[-1].startswith(f"run {run_id} failed (RuntimeError: tap broke): 49 samples")
+
+
+class Unstartable(MemoryTap):
+    """A tap that cannot start (as a recorder that cannot open its file)."""
+
+    def on_start(self, run: RunInfo) -> None:
+        raise RuntimeError("tap did not start")
+
+
+def test_a_run_that_cannot_start_is_reported_failed_by_the_manager(tmp_path):
+    rig = Rig(tmp_path, tap=Unstartable())
+    try:
+        run_id = start(rig.manager, duration_s=5.0)
+        last = rig.wait_idle().last_run
+    finally:
+        rig.close()
+    assert last is not None and last.run_id == run_id and last.status is Status.FAILED
+    assert last.reason == "RuntimeError: tap did not start" and last.recording is None
     assert [(r, e.kind, e.data["status"]) for r, e in rig.published] == [
         (run_id, EventKind.RUN_STOPPED, "failed")
     ]
     assert rig.lines[-1] == (
-        f"run {run_id} failed (RuntimeError: tap broke): 0 samples, 0 deadline misses, no recording"
+        f"run {run_id} failed (RuntimeError: tap did not start): 0 samples, 0 deadline misses,"
+        " no recording"
     )
 
 
@@ -445,7 +471,7 @@ def test_a_hardware_run_is_built_within_the_rigs_ceilings():
     "body, needle",
     [
         (b'{"duration_s": true}', "'duration_s': input should be a valid number (got True)"),
-        (b'{"duration_s": 1e-300}', "shorter than one sample period (0.001 s at 1000 Hz)"),
+        (b'{"duration_s": 1e-300}', "shorter than one sample period (1/rate_hz = 0.001 s)"),
         (b'{"x0": [0, 0, 1e308, 0]}', "initial pitch rate 1e+308 rad/s is beyond ±12.566 rad/s"),
         (b'{"x0": [0, 1e308, 0, 0]}', "initial yaw 1e+308 rad is outside the envelope"),
         (b'{"seed": 4294967296}', "'seed': input should be less than 4294967296"),

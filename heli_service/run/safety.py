@@ -44,12 +44,6 @@ def check_start(cfg: Config) -> None:
                 f"initial {name} rate {rate:.4g} rad/s is beyond ±{MAX_RATE_RAD_S:.3f} rad/s;"
                 " change --x0"
             )
-    period_s = 1.0 / cfg.run.rate_hz
-    if cfg.run.duration_s < period_s:
-        raise ConfigError(
-            f"duration {cfg.run.duration_s:.4g} s is shorter than one sample period "
-            f"({period_s:g} s at {cfg.run.rate_hz:g} Hz)"
-        )
     n = round(cfg.run.duration_s * cfg.run.rate_hz)
     if n > MAX_SAMPLES:
         raise ConfigError(
