@@ -158,3 +158,22 @@ class Emulator:
                 self.proc.wait(5)
         self._log.close()
         return self.log_path.read_text()
+
+
+@pytest.fixture()
+def read_only_folder(tmp_path):
+    """A folder nobody can write to: permission bits for users, a read-only mount for root."""
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    if os.geteuid() != 0:
+        folder.chmod(0o555)
+        yield folder
+        folder.chmod(0o755)
+        return
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(folder)])
+    if mounted.returncode != 0:
+        pytest.skip("cannot mount a read-only tmpfs here")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", str(folder)], check=True)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 
 import numpy as np
@@ -113,25 +112,6 @@ def test_recording_into_a_missing_folder(tmp_path, cli_env):
     done = heli("run", "--record", str(tmp_path / "nope" / "x.rrd"), cwd=tmp_path, env=cli_env)
     assert_one_line_error(done, "does not exist")
     assert not (tmp_path / "nope").exists()
-
-
-@pytest.fixture()
-def read_only_folder(tmp_path):
-    """A folder nobody can write to: permission bits for users, a read-only mount for root."""
-    folder = tmp_path / "ro"
-    folder.mkdir()
-    if os.geteuid() != 0:
-        folder.chmod(0o555)
-        yield folder
-        folder.chmod(0o755)
-        return
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(folder)])
-    if mounted.returncode != 0:
-        pytest.skip("cannot mount a read-only tmpfs here")
-    try:
-        yield folder
-    finally:
-        subprocess.run(["umount", str(folder)], check=True)
 
 
 def test_recording_into_a_read_only_folder(read_only_folder, tmp_path, cli_env):

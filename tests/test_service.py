@@ -323,6 +323,22 @@ def test_a_new_reference_is_checked_against_the_running_runs_limits(server):
     assert ok["last_run"]["status"] == "stopped"
 
 
+def test_a_start_into_a_read_only_recordings_folder_is_refused(read_only_folder):
+    """Refused before "started", naming the service's option; the service keeps serving."""
+    srv = Server(read_only_folder)
+    try:
+        with client(srv.endpoint) as s:
+            _, err = ask(s, "start", {"duration_s": 1.0})
+            assert err is not None and "\n" not in err
+            assert "not writable" in err and "--recordings" in err, err
+            status, _ = ask(s, "status")
+            assert status["state"] == "idle" and status["last_run"] is None
+    finally:
+        code, _ = srv.stop()
+    assert code == 0
+    assert list(read_only_folder.iterdir()) == []
+
+
 def test_a_reference_that_makes_the_loop_raise_ends_the_run_failed_everywhere(server):
     """The status, the recording and ``heli report`` agree: the run failed, and why."""
     with client(server.endpoint) as s:

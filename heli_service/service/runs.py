@@ -179,6 +179,11 @@ class RunManager:
         except HeliError as exc:
             raise _refused(exc) from None
         run = self._reserve(cfg, request.operator)
+        try:  # the recording's folder is checked before the plant is touched
+            taps = self._taps(run.recording, cfg)
+        except HeliError as exc:
+            self._release(run)
+            raise _refused(exc) from None
         try:  # I/O, outside the lock: a serial handshake takes up to 2 s
             driver = self._open_plant(cfg)
         except HeliError as exc:
@@ -190,7 +195,7 @@ class RunManager:
         watch: OperatorWatch | None = None
         try:
             watch = self._watch(request.operator, run.control)  # up to a second
-            self._launch(run, driver, watch)
+            self._launch(run, driver, watch, taps)
         except BaseException:
             if watch is not None:
                 watch.undeclare()
@@ -225,9 +230,11 @@ class RunManager:
             raise RequestError("this service cannot watch operators; start without 'operator'")
         return self._watch_operator(operator, control)
 
-    def _launch(self, run: CurrentRun, driver: Driver, watch: OperatorWatch | None) -> None:
+    def _launch(
+        self, run: CurrentRun, driver: Driver, watch: OperatorWatch | None, taps: Sequence[Tap]
+    ) -> None:
         thread = threading.Thread(
-            target=self._run, args=(run, driver, watch), name="heli-run", daemon=True
+            target=self._run, args=(run, driver, watch, taps), name="heli-run", daemon=True
         )
         with self._lock:
             if self._state.closing:
@@ -237,7 +244,9 @@ class RunManager:
         thread.start()
 
     # -- the run's thread ---------------------------------------------------------------------
-    def _run(self, run: CurrentRun, driver: Driver, watch: OperatorWatch | None) -> None:
+    def _run(
+        self, run: CurrentRun, driver: Driver, watch: OperatorWatch | None, taps: Sequence[Tap]
+    ) -> None:
         cfg, info = run.config, run.info
         self._log(
             f"run {info.run_id} started: {info.variant} on {info.plant_kind}, "
@@ -249,7 +258,7 @@ class RunManager:
             result = run_experiment(
                 cfg,
                 driver=driver,
-                taps=self._taps(run.recording, cfg),
+                taps=taps,
                 control=run.control,
                 info=info,
                 notice=lambda line: self._log(f"run {info.run_id}: {line}"),

@@ -20,7 +20,7 @@ import zenoh
 from heli_service import config as config_mod
 from heli_service.config import Config, ServiceConfig
 from heli_service.errors import HeliError
-from heli_service.record.writer import Recorder
+from heli_service.record.writer import Recorder, check_writable
 from heli_service.run.loop import RunControl, Tap
 from heli_service.service.protocol import (
     Op,
@@ -67,6 +67,7 @@ def recorder_and_telemetry(telemetry: Telemetry) -> TapsFactory:
     """The taps of a service run: a recording of its own, and the rig's telemetry."""
 
     def taps(path: Path, cfg: Config) -> Sequence[Tap]:
+        check_writable(path, "--recordings")  # the service's folder, refused before "started"
         return [Recorder(path, flush_interval_s=cfg.recording.flush_interval_s), telemetry]
 
     return taps
