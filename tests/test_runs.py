@@ -5,8 +5,10 @@ Every wait is bounded; every run is stopped or ends by itself before its test re
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
+import weakref
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -169,6 +171,28 @@ def test_a_run_completes_and_a_new_one_may_start(rig):
     assert "-no_ppc-" in first
     second = start(rig.manager, duration_s=0.2)
     assert rig.wait(lambda s: s.last_run is not None and s.last_run.run_id == second)
+
+
+class TableTap(MemoryTap):
+    """Keeps only a weak reference to the run's sample table."""
+
+    def close(self, result: RunResult) -> None:
+        table = result.samples.base if result.samples.base is not None else result.samples
+        self.table = weakref.ref(table)
+
+
+def test_a_finished_run_keeps_only_its_summary_not_its_sample_table(tmp_path):
+    tap = TableTap()
+    rig = Rig(tmp_path, tap)
+    try:
+        start(rig.manager, duration_s=0.3)
+        last = rig.wait_idle().last_run
+        rig.manager.join()  # the run's thread is over
+        gc.collect()
+        assert last is not None and last.samples == 300
+        assert tap.table() is None, "the sample table of a finished run is still referenced"
+    finally:
+        rig.close()
 
 
 def test_estop_applies_0_v_and_ends_the_run(rig):

@@ -107,3 +107,32 @@ def realtime_thread(priority: int = 0) -> Iterator[str]:
             os.sched_setscheduler(0, policy, param)
         if slack > 0 and LIBC is not None:
             LIBC.prctl(_PR_SET_TIMERSLACK, slack, 0, 0, 0)
+
+
+_M_MMAP_THRESHOLD = -3  #: mallopt parameter (malloc.h)
+#: glibc's default mmap threshold [bytes]: every allocation at least this big is mapped of its own
+MMAP_THRESHOLD_BYTES = 128 * 1024
+
+
+def bound_heap(threshold_bytes: int = MMAP_THRESHOLD_BYTES) -> bool:
+    """Keep large allocations out of the C heap for good (glibc ``mallopt``); False elsewhere.
+
+    For a process that makes run after run (``heli serve``): glibc raises its mmap threshold
+    to the size of each large block that is freed (up to 32 MB), so after one run's sample
+    table (5.8 MB for 30 s at 1 kHz, 23 MB for 120 s) the next tables, the recorder's frames
+    and numpy's temporaries are carved from the per-thread arenas instead and stay there,
+    fragmented: the service grew 2 MB per run (``benchmarks/bench_memory.py``). A fixed
+    threshold turns that adjustment off: such blocks are mapped, and unmapped when freed.
+    """
+    mallopt = getattr(LIBC, "mallopt", None)  # glibc only (not musl)
+    return bool(mallopt(_M_MMAP_THRESHOLD, threshold_bytes)) if mallopt is not None else False
+
+
+def trim_heap() -> bool:
+    """Give the C heap's free pages back to the OS (glibc ``malloc_trim(0)``); False elsewhere.
+
+    Between runs of a long-lived process: what the run's threads freed in their arenas
+    (one per thread, and the run's threads are new each run) is returned, not kept.
+    """
+    trim = getattr(LIBC, "malloc_trim", None)  # glibc only (not musl)
+    return bool(trim(0)) if trim is not None else False

@@ -21,6 +21,7 @@ from heli_service.config import Config
 from heli_service.errors import HeliError
 from heli_service.run.loop import RunControl, Tap, run_experiment
 from heli_service.run.plant import open_plant
+from heli_service.run.realtime import bound_heap, trim_heap
 from heli_service.run.result import Event, RunInfo, Scalar, new_run_info
 from heli_service.run.safety import check_reference, check_start
 from heli_service.run.schema import EventKind, Status, Variant
@@ -136,6 +137,7 @@ class RunManager:
         self._lock = threading.Lock()
         self._state = RigState()
         self._threads: list[threading.Thread] = []
+        bound_heap()  # a long-lived process: run after run must not grow it (bench_memory.py)
 
     # -- start --------------------------------------------------------------------------------
     def start(self, request: StartRequest) -> Started:
@@ -223,12 +225,14 @@ class RunManager:
                 notice=lambda line: self._log(f"run {info.run_id}: {line}"),
             )
             last = LastRun.of(result.summary(), self._loop_stats())
+            del result  # its sample table (23 MB for 120 s): only the summary is kept
         except Exception as exc:  # reported in status; the service goes on
             last = self._failed(run, f"{type(exc).__name__}: {exc}", time.monotonic() - began)
         finally:
             driver.close()
             if watch is not None:
                 watch.undeclare()
+        trim_heap()  # the run's memory back to the OS, before the slot is free for the next
         with self._lock:
             self._state.last = last
             self._state.current = None
