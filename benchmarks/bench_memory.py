@@ -1,14 +1,16 @@
 """Benchmark: the memory of ``heli serve`` over consecutive recorded real-time runs.
 
 Starts ``heli serve`` on a free loopback port and sends it ``--runs`` (default 20) starts of
-``--duration`` seconds (default 5; a list such as ``30,5`` is taken in turn) at 1 kHz, one after the other, each recorded (the service's
-normal path), through ``heli cmd`` in other processes. After each run it prints the service's
-resident memory (``VmRSS`` of ``/proc/<pid>/status``) and its peak so far (``VmHWM``), and the
-largest RSS seen of the run's recorder process (the service's child, sampled while it runs).
-Then the slope of the service's RSS over the last half of the runs [MB per run] and a verdict
-line. A leak grows with every run; a bounded cost stops growing after the first few.
+``--duration`` seconds (a list is taken in turn: by default 30 s and 5 s) at 1 kHz, one after
+the other, each recorded (the service's normal path), through ``heli cmd`` in other processes.
+After each run it prints the service's resident memory (``VmRSS`` of ``/proc/<pid>/status``)
+and its peak so far (``VmHWM``), and the largest RSS seen of the run's recorder process (the
+service's child, sampled while it runs). Then the slope of the service's RSS over the last half
+of the runs [MB per run] and a verdict line. A leak grows with every run; a bounded cost stops
+growing after the first few. Runs of different lengths in turn are what showed glibc keeping
+freed sample tables (20 runs of 5 s alone stayed flat at ~131 MB before and after the fix).
 
-Run: ``.venv/bin/python benchmarks/bench_memory.py [--runs 20] [--duration 5 | 30,5]``; extra
+Run: ``.venv/bin/python benchmarks/bench_memory.py [--runs 20] [--duration 30,5]``; extra
 ``--env NAME=VALUE`` go to the service's environment (e.g. ``MALLOC_ARENA_MAX=2``).
 Information only: the script exits 0 whatever it measures.
 """
@@ -90,8 +92,8 @@ def main() -> None:
     parser.add_argument(
         "--duration",
         type=lambda text: [float(x) for x in text.split(",")],
-        default=[5.0],
-        help="length of each run [s]; a list (30,5) is taken in turn",
+        default=[30.0, 5.0],
+        help="length of each run [s]; a list is taken in turn (default 30,5)",
     )
     parser.add_argument(
         "--env", action="append", default=[], help="NAME=VALUE for the service's environment"
