@@ -318,6 +318,12 @@ class RecordingConfig(_Section):
     #: possible, whatever was done in each second of wall time
     block_samples: Annotated[int, Field(ge=1, le=100_000)] | None = None
     flush_interval_s: Positive = 1.0
+    #: how long the end of a run waits for the recorder to close the file, before it kills
+    #: the recorder and keeps what was flushed (a ``.partial``) [s]
+    close_timeout_s: Positive = 3.0
+    #: a recorder that has taken nothing off its queue for this long is stalled: it is killed
+    #: and the run goes on unrecorded, and says so [s]
+    stall_s: Positive = 2.0
 
 
 class RunConfig(_Section):

@@ -38,7 +38,7 @@ from heli_service.errors import ConfigError
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
 from heli_service.run.loop import RunControl, run_experiment
 from heli_service.run.result import RunResult, new_run_info
-from heli_service.run.schema import Status
+from heli_service.run.schema import EventKind, Status
 
 
 def _install_signal_handlers(control: RunControl) -> None:
@@ -212,7 +212,14 @@ def _serve_until_interrupted(server) -> None:
 
 
 def finish(result: RunResult) -> None:
-    """Exit with the code of how the run ended (0 completed or stopped, 130 Ctrl-C, else 1)."""
+    """Exit with the code of how the run ended (0 completed or stopped, 130 Ctrl-C, else 1).
+
+    A run that went on after its recording was lost (a full disk, a dead recorder) ends 1.
+    """
+    lost = [e for e in result.events if e.kind is EventKind.RECORDER]
+    if result.status.ok and lost:
+        say_error(f"run {result.status}, but its {lost[0].message}")
+        raise typer.Exit(EXIT_RUN_FAILED)
     if result.status.ok:
         return
     if result.status is Status.INTERRUPTED:

@@ -239,15 +239,40 @@ class Outputs:
 
 def report(
     recording: Annotated[Path, typer.Argument(help="A recording from heli run or heli compare.")],
+    partial: Annotated[
+        bool,
+        typer.Option(
+            "--partial",
+            help="Also read a recording the run never closed (a .partial): what it holds.",
+        ),
+    ] = False,
     as_json: JsonOpt = False,
 ) -> None:
     """Metrics of a recording (every run in it, for a comparison recording)."""
     from heli_service.record import compare as cmp
 
-    runs = cmp.load_recordings([recording])
+    runs = cmp.load_recordings([recording], partial=partial)
     if as_json:
-        out.print_json(json.dumps(cmp.metrics_document(runs)))
+        document = cmp.metrics_document(runs)
+        document["status"] = {run.label: outcome(run.result) for run in runs}
+        out.print_json(json.dumps(document))
         return
     for run in runs:
-        status = run.result.get("status", "?")
-        out.print(metrics_table(run.metrics, f"{recording.name}: {run.label} — {status}"))
+        said = outcome(run.result)
+        out.print(metrics_table(run.metrics, f"{recording.name}: {run.label} — {said}"))
+        if not run.result:
+            out.print(
+                f"{run.label}: the run did not end in this recording: {len(run.samples)} samples, "
+                f"to t = {run.column('time_s')[-1]:.2f} s, no outcome"
+            )
+        elif run.result.get("status") not in (str(Status.COMPLETED), str(Status.STOPPED)):
+            out.print(f"{run.label}: the run {said}")
+
+
+def outcome(result: dict[str, Any]) -> str:
+    """How a recorded run ended, in a few words: ``completed``, ``failed: <reason>``, …"""
+    if not result:
+        return "did not end (unfinished recording)"
+    status = str(result.get("status", "?"))
+    reason = str(result.get("reason") or "-")
+    return status if reason == "-" else f"{status}: {reason}"

@@ -63,13 +63,15 @@ def from_result(result: RunResult, label: str | None = None) -> RecordedRun:
 
 
 def load_recordings(
-    paths: Sequence[Path], labels: Sequence[str] | None = None
+    paths: Sequence[Path], labels: Sequence[str] | None = None, *, partial: bool = False
 ) -> list[RecordedRun]:
     """Read runs from recordings, refusing incomplete files and files that are not heli runs.
 
     ``labels`` renames the runs in order (default: their own labels, made unique).
+    ``partial`` also takes a recording that was never closed (a ``.partial``, or one without
+    its end-of-run record): what it holds, with an empty ``result``.
     """
-    runs = [run for path in paths for run in _read_complete(Path(path))]
+    runs = [run for path in paths for run in _read_complete(Path(path), partial)]
     if labels is not None:
         if len(labels) != len(runs):
             raise ConfigError(
@@ -85,18 +87,20 @@ def load_recordings(
     return [replace(run, label=name) for run, name in zip(runs, names, strict=True)]
 
 
-def _read_complete(path: Path) -> list[RecordedRun]:
-    """The runs of one recording that was closed whole, each with an outcome and samples."""
-    if path.name.endswith(PARTIAL_SUFFIX):
+def _read_complete(path: Path, partial: bool = False) -> list[RecordedRun]:
+    """The runs of one recording that was closed whole, each with an outcome and samples
+    (with ``partial``, also one that was not: its runs then have no outcome)."""
+    hint = f"`heli report --partial {path}` reads what it holds"
+    if path.name.endswith(PARTIAL_SUFFIX) and not partial:
         raise RecordingError(
-            f"{path} is an unfinished recording (the run did not close it); "
-            "rename it without .partial to use what it holds"
+            f"{path} is an unfinished recording (the run did not close it); {hint}"
         )
     runs = read_runs(path)
     for run in runs:
-        if not run.result:
+        if not run.result and not partial:
             raise RecordingError(
-                f"{path} is incomplete (no end-of-run record: truncated, or still being written)"
+                f"{path} is incomplete (no end-of-run record: the run did not close it, or it "
+                f"is still being written); {hint}"
             )
         if len(run.samples) == 0:
             raise RecordingError(f"{path} holds no samples")

@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -35,10 +36,22 @@ class RecorderProcess:
 
     Frames are one kind byte (:data:`ROWS`, :data:`EVENT`, :data:`CLOSE`), a 4-byte
     little-endian length and the payload.
-    The feeder thread only waits on a queue and writes to a pipe (both release the GIL).
+    The feeder thread only waits on a queue and writes to a pipe (both release the GIL), so a
+    send never blocks the loop. The process is supervised without a per-sample cost:
+    :meth:`lost` (called once per block) tells whether it died (its exit, or the feeder's
+    broken pipe) or stalled (frames waiting and none written for ``stall_s``); a lost
+    recorder is killed and takes nothing more. :meth:`finish` waits at most ``timeout_s``.
     """
 
-    def __init__(self, run_id, partial: Path, stream_urls, flush_interval_s: float, props) -> None:
+    def __init__(
+        self,
+        run_id,
+        partial: Path,
+        stream_urls,
+        flush_interval_s: float,
+        props,
+        stall_s: float = 2.0,
+    ) -> None:
         args = {
             "run_id": run_id,
             "partial": str(partial),
@@ -46,10 +59,14 @@ class RecorderProcess:
             "flush_interval_s": flush_interval_s,
             "props": props,
         }
+        self.stall_s = stall_s
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "heli_service.record.process", json.dumps(args)],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
+            # rerun's own log lines (e.g. one per failed write on a full disk) are not for the
+            # operator: the process reports its error as one line on stdout.
+            stderr=None if os.environ.get("HELI_DEBUG") else subprocess.DEVNULL,
             # Its own process group: a Ctrl-C at the terminal (or a signal to the run's group)
             # goes to the run, which decides how it ends and then closes the recording.
             process_group=0,
@@ -58,8 +75,13 @@ class RecorderProcess:
         line = self.proc.stdout.readline()
         if line.strip() != b"ready":
             self.proc.kill()
+            self.proc.wait()
             raise RecordingError(f"the recorder process for {partial} did not start")
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._queued = 0  #: frames queued (counted by the loop's thread only)
+        self._written = 0  #: frames written to the pipe (counted by the feeder only)
+        self._progress = time.monotonic()  #: when the feeder last finished a write
+        self._error: str | None = None
         self._feeder = threading.Thread(target=self._feed, name="heli-recorder-feed", daemon=True)
         self._feeder.start()
 
@@ -72,6 +94,11 @@ class RecorderProcess:
         self._send(EVENT, json.dumps(json_safe(event.to_json())).encode())
 
     def _send(self, kind: bytes, payload: bytes) -> None:
+        if self._error is not None:
+            return  # lost: nothing more is queued
+        if self._queued == self._written:
+            self._progress = time.monotonic()  # an idle feeder is not a stalled one
+        self._queued += 1
         self._queue.put(kind + len(payload).to_bytes(4, "little") + payload)
 
     def _feed(self) -> None:
@@ -84,25 +111,80 @@ class RecorderProcess:
             try:
                 stdin.write(frame)
                 stdin.flush()
-            except (BrokenPipeError, ValueError):
+            except (BrokenPipeError, ValueError, OSError):
+                self._error = self._error or "the recorder process went away (broken pipe)"
                 break
+            self._written += 1
+            self._progress = time.monotonic()
 
-    def finish(self, props: dict) -> str | None:
-        """Send the final properties, close the pipe and wait for the file to be closed."""
+    def lost(self) -> str | None:
+        """Why the recording is lost (the recorder died or stalled, now killed), else None."""
+        if self._error is None:
+            code = self.proc.poll()
+            if code is not None:
+                self._error = self._exit_reason(code)
+            elif self._queued > self._written and time.monotonic() - self._progress > self.stall_s:
+                self._error = f"the recorder stalled (nothing written for {self.stall_s:g} s)"
+        if self._error is not None:
+            self._kill()
+        return self._error
+
+    def finish(self, props: dict, timeout_s: float = 3.0) -> str | None:
+        """Send the final properties and wait (at most ``timeout_s``) for the file to close.
+
+        Returns None when the file was closed whole, else why not (the recorder is killed).
+        """
+        if self.lost() is not None:
+            return self._error
+        deadline = time.monotonic() + timeout_s
         self._send(CLOSE, json.dumps(props).encode())
         self._queue.put(None)
-        self._feeder.join(60.0)
+        self._feeder.join(max(0.0, deadline - time.monotonic()))
+        if not self._feeder.is_alive():
+            try:
+                if self.proc.stdin is not None:
+                    self.proc.stdin.close()
+            except OSError:
+                pass
         try:
-            if self.proc.stdin is not None:
-                self.proc.stdin.close()
-        except BrokenPipeError:
-            pass
-        try:
-            code = self.proc.wait(120.0)
-        except Exception:
-            self.proc.kill()
-            return "the recorder process did not finish"
-        return None if code == 0 else f"the recorder process exited with code {code}"
+            code = self.proc.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            self._error = f"the recorder did not close the file within {timeout_s:g} s; killed"
+            self._kill()
+            return self._error
+        if code != 0:
+            self._error = self._exit_reason(code)
+        return self._error
+
+    def _exit_reason(self, code: int) -> str:
+        """Why the process exited: its own one-line error, else its exit code or signal."""
+        said = ""
+        if self.proc.stdout is not None:
+            try:
+                said = self.proc.stdout.read().decode(errors="replace").strip()
+            except (OSError, ValueError):
+                pass
+        if said.startswith("error: "):
+            return said.splitlines()[-1][len("error: ") :]
+        if code < 0:
+            return f"the recorder process was killed ({signal.Signals(-code).name})"
+        return f"the recorder process exited with code {code}"
+
+    def _kill(self) -> None:
+        """End the process (stopped or not) and let the feeder thread go."""
+        if self.proc.poll() is None:
+            self.proc.kill()  # SIGKILL also ends a SIGSTOPped process
+            try:
+                self.proc.wait(1.0)
+            except subprocess.TimeoutExpired:
+                pass
+        for stream in (self.proc.stdin, self.proc.stdout):
+            try:
+                if stream is not None:
+                    stream.close()
+            except OSError:
+                pass
+        self._queue.put(None)
 
 
 def _serve_stdin(args: dict) -> int:
@@ -123,7 +205,7 @@ def _serve_stdin(args: dict) -> int:
     sys.stdout.write("ready\n")
     sys.stdout.flush()
     stdin = sys.stdin.buffer
-    while True:
+    while writer.error is None:
         head = stdin.read(5)
         if len(head) < 5:  # the control process is gone: keep what we have, no result
             writer.finish(None)
@@ -135,7 +217,30 @@ def _serve_stdin(args: dict) -> int:
         elif kind == EVENT:
             writer.event(Event.from_json(json.loads(payload)))
         else:
-            return 0 if writer.finish(json.loads(payload)) is None else 1
+            try:
+                writer.finish(json.loads(payload))
+            except Exception as exc:  # e.g. the disk filled at the last flush
+                writer.error = writer.error or f"{type(exc).__name__}: {exc}"
+            if writer.error is None:
+                return 0
+            break
+    # The file cannot be written (a full disk, a read-only folder): say why on one line and
+    # leave at once. What was flushed stays; the control process trims any torn last frame.
+    sys.stdout.write(f"error: {_cause(Path(args['partial']), writer.error)}\n")
+    sys.stdout.flush()
+    os._exit(1)  # not sys.exit: rerun's exit hook would wait on a sink that cannot write
+
+
+def _cause(partial: Path, error: str) -> str:
+    """The plain cause of a write error (rerun's own words name its thread, not the disk)."""
+    try:
+        if os.statvfs(partial.parent).f_bavail == 0:
+            return f"no space left on the device of {partial.parent}"
+    except OSError:
+        pass
+    if not os.access(partial.parent, os.W_OK):
+        return f"{partial.parent} is not writable"
+    return error
 
 
 if __name__ == "__main__":

@@ -10,6 +10,7 @@ the loop produced. :class:`RecordedRun` is also what a comparison holds for a ru
 from __future__ import annotations
 
 import json
+import tempfile
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +37,7 @@ from heli_service.record.contract import (
     property_path,
     run_root,
 )
+from heli_service.record.writer import whole_length
 from heli_service.run.result import Event, metrics_of
 from heli_service.run.schema import COLUMN, WIDTH, EventKind
 
@@ -83,6 +85,13 @@ def _open(path: Path):
     try:
         with warnings.catch_warnings():  # a .partial file has no footer; it is still readable
             warnings.simplefilter("ignore")
+            whole = whole_length(path)
+            if 0 < whole < path.stat().st_size:  # a torn last message (killed, disk full)
+                with tempfile.TemporaryDirectory() as folder:
+                    cut = Path(folder) / path.name
+                    with path.open("rb") as src:
+                        cut.write_bytes(src.read(whole))
+                    return list(RrdReader(str(cut)).stream())
             return list(RrdReader(str(path)).stream())
     except Exception as exc:  # the reader signals bad files with several exception types
         raise RecordingError(

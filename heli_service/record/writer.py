@@ -13,8 +13,11 @@ closed whole: a file without the suffix is complete.
 from __future__ import annotations
 
 import json
+import os
+import struct
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -42,7 +45,7 @@ from heli_service.record.contract import (
     property_name,
 )
 from heli_service.run.result import Event, RunInfo, RunResult, json_safe
-from heli_service.run.schema import COLUMN
+from heli_service.run.schema import COLUMN, EventKind, Status
 
 if TYPE_CHECKING:  # the process module imports this one
     from heli_service.record.process import RecorderProcess
@@ -159,8 +162,17 @@ def open_stream(
     try:
         rec.set_sinks(rr.FileSink(str(path)), *extra_sinks, default_blueprint=blueprint)
     except Exception as exc:  # rerun reports I/O problems as assorted exception types
-        raise RecordingError(f"cannot write recording {path}: {exc}") from None
+        rec.disconnect()  # drop what it buffered, quietly
+        keep_whole(path)  # no empty file left behind
+        raise RecordingError(f"cannot write recording {path}: {_plain(exc)}") from None
     return rec
+
+
+def _plain(exc: Exception) -> str:
+    """rerun's words for an OS error, down to the OS's own (``No space left on device``)."""
+    text = str(exc)
+    cause = text.rsplit("Failed to write: ", 1)[-1]
+    return cause if cause != text else text
 
 
 def close_stream(rec: rr.RecordingStream) -> None:
@@ -169,6 +181,71 @@ def close_stream(rec: rr.RecordingStream) -> None:
         rec.flush(timeout_sec=30.0)
     finally:
         rec.disconnect()
+
+
+RRD_HEADER_BYTES = 12  #: an .rrd starts with its stream header ("RRF2", version, options)
+_FRAME_HEAD = struct.Struct("<QQ")  #: then messages: kind and payload length, then the payload
+_END_KIND = 0  #: the end-of-stream message (the footer follows)
+
+
+def whole_length(path: Path) -> int:
+    """How many leading bytes of ``path`` are whole messages (0: not even a stream header).
+
+    A recorder killed mid-write, or a disk that filled, leaves a torn last message that the
+    reader refuses; the bytes before it are a readable recording without a footer.
+    """
+    with path.open("rb") as f:
+        if len(f.read(RRD_HEADER_BYTES)) < RRD_HEADER_BYTES:
+            return 0
+        size = path.stat().st_size
+        offset = RRD_HEADER_BYTES
+        while offset + _FRAME_HEAD.size <= size:
+            f.seek(offset)
+            kind, length = _FRAME_HEAD.unpack(f.read(_FRAME_HEAD.size))
+            if kind == _END_KIND:
+                return size  # closed whole: the footer follows
+            if offset + _FRAME_HEAD.size + length > size:
+                break
+            offset += _FRAME_HEAD.size + length
+        return offset
+
+
+def keep_whole(path: Path) -> int:
+    """Cut a torn last message off ``path``; remove it if nothing whole is left.
+
+    Returns the bytes kept (0: the file is gone).
+    """
+    try:
+        kept = whole_length(path)
+    except FileNotFoundError:
+        return 0
+    if kept <= RRD_HEADER_BYTES:
+        path.unlink(missing_ok=True)
+        return 0
+    if kept < path.stat().st_size:
+        os.truncate(path, kept)
+    return kept
+
+
+def final_path(path: Path, status: Status) -> Path:
+    """Where a recording closed whole goes: ``path``, or ``<stem>.<status>.rrd`` when the run
+    did not end well (failed, tripped, fault, estopped, interrupted), unless that name is taken.
+    """
+    if status.ok:
+        return path
+    name = path.name
+    marked = f"{name[: -len('.rrd')]}.{status}.rrd" if name.endswith(".rrd") else f"{name}.{status}"
+    target = path.with_name(marked)
+    return path if target.exists() else target
+
+
+@dataclass(frozen=True, slots=True)
+class Loss:
+    """The recording was lost: why, and the last sample handed over before it was seen."""
+
+    error: str
+    step: int
+    time_s: float
 
 
 class Recorder:
@@ -181,6 +258,14 @@ class Recorder:
     (p99 lateness 0.3 ms measured, against 0.07 ms without recording). The process also
     outlives a crash of the control process long enough to flush what it has, leaving a
     readable ``.partial`` file. Both take rows, events and the final properties alike.
+
+    The loop never waits on the recorder without a bound. A recorder that dies, stalls or
+    cannot write (a full disk) is noticed when a block is handed over (no per-sample cost) and
+    the run **goes on, unrecorded, and says so**: at its end the result gets a
+    :attr:`~heli_service.run.schema.EventKind.RECORDER` event and its reason says the
+    recording was lost; what was flushed stays as a readable ``.partial``
+    (``heli report --partial``). Closing waits at most ``recording.close_timeout_s``.
+    A run that did not end well is closed as ``<name>.<status>.rrd`` (see :func:`final_path`).
     """
 
     def __init__(
@@ -197,39 +282,91 @@ class Recorder:
         self.flush_interval_s = flush_interval_s
         self.stream_urls = tuple(stream_urls)
         self.background = background
+        self.close_timeout_s = 3.0
+        self.loss: Loss | None = None
+        self._last = (0, 0.0)  #: step and time of the last row handed over
         self._sink: StreamWriter | RecorderProcess | None = None
 
     # -- Tap interface ----------------------------------------------------------------------
     def on_start(self, run: RunInfo) -> None:
         """Open the file (inline or in the recorder process) with the run's properties."""
+        settings = run.config.recording
+        self.close_timeout_s = settings.close_timeout_s
         spec = (run.run_id, self.partial, self.stream_urls, self.flush_interval_s)
         if self.background:
             from heli_service.record.process import RecorderProcess
 
-            self._sink = RecorderProcess(*spec, run_properties(run))
+            self._sink = RecorderProcess(*spec, run_properties(run), stall_s=settings.stall_s)
         else:
             self._sink = StreamWriter(*spec)
             self._sink.start(run_properties(run))
 
     def on_block(self, rows: np.ndarray) -> None:
-        """Record a block of loop rows."""
-        if self._sink is not None:
-            self._sink.rows(rows)
+        """Record a block of loop rows (and see whether the recorder is still there)."""
+        if self._sink is None or self.loss is not None:
+            return
+        sink = self._sink
+        error = sink.error if isinstance(sink, StreamWriter) else sink.lost()
+        if error is not None:
+            self.loss = Loss(error, *self._last)
+            return
+        self._sink.rows(rows)
+        self._last = (int(rows[-1, COLUMN["step"]]), float(rows[-1, COLUMN["time_s"]]))
 
     def on_event(self, event: Event) -> None:
         """Record one event."""
-        if self._sink is not None:
+        if self._sink is not None and self.loss is None:
             self._sink.event(event)
 
     def close(self, result: RunResult) -> None:
-        """Store the outcome, close the file whole and rename it."""
+        """Store the outcome, close the file whole and name it; or say the recording was lost."""
         if self._sink is None:
             return
-        error = self._sink.finish(result_properties(result))
-        if error:
-            raise RecordingError(f"recording {self.partial} failed: {error}")
-        self.partial.replace(self.path)
-        result.recording_path = str(self.path)
+        if self.loss is None:
+            error = self._finish(result_properties(result))
+            if error is not None:
+                self.loss = Loss(error, len(result.samples), _end_time(result))
+        if self.loss is not None:
+            self._lost(result, self.loss)
+            return
+        target = final_path(self.path, result.status)
+        self.partial.replace(target)
+        result.recording_path = str(target)
+
+    def _finish(self, props: dict) -> str | None:
+        sink = self._sink
+        assert sink is not None
+        if not isinstance(sink, StreamWriter):
+            return sink.finish(props, self.close_timeout_s)
+        try:
+            return sink.finish(props)
+        except Exception as exc:  # the last flush failed (rerun raises RuntimeError)
+            return sink.error or f"{type(exc).__name__}: {exc}"
+
+    def _lost(self, result: RunResult, loss: Loss) -> None:
+        """The run's account of a lost recording: an event, its reason, the partial left."""
+        kept = keep_whole(self.partial)
+        where = (
+            f"what was flushed is in {self.partial} (heli report --partial)"
+            if kept
+            else "nothing was kept"
+        )
+        event = Event(
+            loss.step,
+            loss.time_s,
+            EventKind.RECORDER,
+            f"recording lost at {loss.time_s:.2f} s: {loss.error}; {where}",
+            {"error": loss.error, "partial": str(self.partial) if kept else "", "bytes": kept},
+        )
+        at = next((i for i, e in enumerate(result.events) if e.step > loss.step), None)
+        result.events.insert(len(result.events) if at is None else at, event)
+        said = f"recording lost at {loss.time_s:.2f} s: {loss.error}"
+        result.reason = f"{result.reason}; {said}" if result.reason else said
+        result.recording_path = str(self.partial) if kept else None
+
+
+def _end_time(result: RunResult) -> float:
+    return float(result.samples[-1, COLUMN["time_s"]]) if len(result.samples) else 0.0
 
 
 class StreamWriter:
@@ -270,7 +407,7 @@ class StreamWriter:
         try:
             send(rec, item)
             if time.monotonic() - self._last_flush >= self.flush_interval_s:
-                rec.flush(timeout_sec=10.0)
+                rec.flush(timeout_sec=5.0)
                 self._last_flush = time.monotonic()
         except Exception as exc:  # keep going; reported at close
             self.error = self.error or f"{type(exc).__name__}: {exc}"

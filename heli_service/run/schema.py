@@ -129,6 +129,7 @@ class EventKind(StrEnum):
     REFERENCE = "reference"  #: the new reference (as its config)
     REALTIME = "realtime"  #: a real-time priority that was refused
     DRIVER = "driver"  #: the link's counters
+    RECORDER = "recorder"  #: the recording was lost: error, partial (the file left), bytes
 
 
 class Status(StrEnum):
