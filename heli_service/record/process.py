@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from heli_service.errors import RecordingError
-from heli_service.record.writer import StreamWriter
+from heli_service.record.writer import StreamWriter, disk_cause, write_cause
 from heli_service.run.result import Event, json_safe
 from heli_service.run.schema import WIDTH
 
@@ -60,6 +60,7 @@ class RecorderProcess:
             "props": props,
         }
         self.stall_s = stall_s
+        self.partial = partial
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "heli_service.record.process", json.dumps(args)],
             stdin=subprocess.PIPE,
@@ -72,10 +73,12 @@ class RecorderProcess:
             process_group=0,
         )
         assert self.proc.stdin is not None and self.proc.stdout is not None
-        line = self.proc.stdout.readline()
-        if line.strip() != b"ready":
+        line = self.proc.stdout.readline().decode(errors="replace").strip()
+        if line != "ready":
             self.proc.kill()
             self.proc.wait()
+            if line.startswith("error: "):  # it could not open the file: its own words
+                raise RecordingError(line[len("error: ") :])
             raise RecordingError(f"the recorder process for {partial} did not start")
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._queued = 0  #: frames queued (counted by the loop's thread only)
@@ -124,7 +127,10 @@ class RecorderProcess:
             if code is not None:
                 self._error = self._exit_reason(code)
             elif self._queued > self._written and time.monotonic() - self._progress > self.stall_s:
-                self._error = f"the recorder stalled (nothing written for {self.stall_s:g} s)"
+                # A recorder blocked on a full disk looks stalled: name the disk when it is so.
+                self._error = disk_cause(self.partial) or (
+                    f"the recorder stalled (nothing written for {self.stall_s:g} s)"
+                )
         if self._error is not None:
             self._kill()
         return self._error
@@ -201,7 +207,12 @@ def _serve_stdin(args: dict) -> int:
     writer = StreamWriter(
         args["run_id"], Path(args["partial"]), args["stream_urls"], args["flush_interval_s"]
     )
-    writer.start(args["props"])
+    try:
+        writer.start(args["props"])
+    except RecordingError as exc:
+        sys.stdout.write(f"error: {exc}\n")
+        sys.stdout.flush()
+        os._exit(1)
     sys.stdout.write("ready\n")
     sys.stdout.flush()
     stdin = sys.stdin.buffer
@@ -220,27 +231,15 @@ def _serve_stdin(args: dict) -> int:
             try:
                 writer.finish(json.loads(payload))
             except Exception as exc:  # e.g. the disk filled at the last flush
-                writer.error = writer.error or f"{type(exc).__name__}: {exc}"
+                writer.error = writer.error or write_cause(writer.partial, exc)
             if writer.error is None:
                 return 0
             break
     # The file cannot be written (a full disk, a read-only folder): say why on one line and
     # leave at once. What was flushed stays; the control process trims any torn last frame.
-    sys.stdout.write(f"error: {_cause(Path(args['partial']), writer.error)}\n")
+    sys.stdout.write(f"error: {writer.error}\n")
     sys.stdout.flush()
     os._exit(1)  # not sys.exit: rerun's exit hook would wait on a sink that cannot write
-
-
-def _cause(partial: Path, error: str) -> str:
-    """The plain cause of a write error (rerun's own words name its thread, not the disk)."""
-    try:
-        if os.statvfs(partial.parent).f_bavail == 0:
-            return f"no space left on the device of {partial.parent}"
-    except OSError:
-        pass
-    if not os.access(partial.parent, os.W_OK):
-        return f"{partial.parent} is not writable"
-    return error
 
 
 if __name__ == "__main__":

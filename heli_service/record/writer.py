@@ -162,7 +162,6 @@ def open_stream(
     try:
         rec.set_sinks(rr.FileSink(str(path)), *extra_sinks, default_blueprint=blueprint)
     except Exception as exc:  # rerun reports I/O problems as assorted exception types
-        rec.disconnect()  # drop what it buffered, quietly
         keep_whole(path)  # no empty file left behind
         raise RecordingError(f"cannot write recording {path}: {_plain(exc)}") from None
     return rec
@@ -175,10 +174,10 @@ def _plain(exc: Exception) -> str:
     return cause if cause != text else text
 
 
-def close_stream(rec: rr.RecordingStream) -> None:
+def close_stream(rec: rr.RecordingStream, timeout_s: float = 30.0) -> None:
     """Flush everything to the sinks and close them (the file gets its footer)."""
     try:
-        rec.flush(timeout_sec=30.0)
+        rec.flush(timeout_sec=timeout_s)
     finally:
         rec.disconnect()
 
@@ -341,7 +340,7 @@ class Recorder:
         try:
             return sink.finish(props)
         except Exception as exc:  # the last flush failed (rerun raises RuntimeError)
-            return sink.error or f"{type(exc).__name__}: {exc}"
+            return sink.error or write_cause(sink.partial, exc)
 
     def _lost(self, result: RunResult, loss: Loss) -> None:
         """The run's account of a lost recording: an event, its reason, the partial left."""
@@ -367,6 +366,24 @@ class Recorder:
 
 def _end_time(result: RunResult) -> float:
     return float(result.samples[-1, COLUMN["time_s"]]) if len(result.samples) else 0.0
+
+
+def disk_cause(path: Path) -> str | None:
+    """Why ``path`` cannot be written, when its folder says so (full, or not writable)."""
+    folder = path.parent
+    try:
+        if os.statvfs(folder).f_bavail == 0:
+            return f"no space left on the device of {folder}"
+    except OSError:
+        pass
+    if not os.access(folder, os.W_OK):
+        return f"{folder} is not writable"
+    return None
+
+
+def write_cause(path: Path, exc: Exception) -> str:
+    """The plain cause of a failed write to ``path`` (rerun's words name its thread)."""
+    return disk_cause(path) or f"{type(exc).__name__}: {exc}"
 
 
 class StreamWriter:
@@ -404,17 +421,27 @@ class StreamWriter:
     def _guarded(self, send: Callable[[rr.RecordingStream, Any], None], item: Any) -> None:
         rec = self.rec
         assert rec is not None
+        if self.error is not None:
+            return  # the file cannot be written: each try would wait on rerun's flush
         try:
             send(rec, item)
             if time.monotonic() - self._last_flush >= self.flush_interval_s:
                 rec.flush(timeout_sec=5.0)
                 self._last_flush = time.monotonic()
-        except Exception as exc:  # keep going; reported at close
-            self.error = self.error or f"{type(exc).__name__}: {exc}"
+                # rerun's file sink may give up on a full disk without the flush saying so
+                self.error = disk_cause(self.partial)
+        except Exception as exc:  # reported at close (and by the recorder process at once)
+            self.error = write_cause(self.partial, exc)
 
     def finish(self, props: dict | None) -> str | None:
         """Final properties (None: the run vanished), then flush and close the file."""
         assert self.rec is not None
+        if self.error is not None:  # close what can be closed, briefly; the error stands
+            try:
+                close_stream(self.rec, timeout_s=1.0)
+            except Exception:
+                pass
+            return self.error
         try:
             if props is not None:
                 send_properties(self.rec, RESULT_PROPERTIES, props)

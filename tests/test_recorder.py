@@ -1,0 +1,268 @@
+"""The recorder supervised: stalled or killed during a ``heli serve`` run, a full disk, a
+``.partial`` read as what it is, a run that did not end well named so.
+
+Real processes throughout: ``heli serve`` and ``heli run`` as a user starts them, the recorder
+child found in the process tree and signalled, a 2 MB tmpfs for the full disk.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import pytest
+import zenoh
+from conftest import RELAXED, assert_one_line_error, free_port, heli, heli_exe
+
+from heli_service.record.readback import read_run
+from heli_service.record.writer import whole_length
+
+RECORDER_MODULE = "heli_service.record.process"
+
+
+def recorder_pid(parent: int, timeout_s: float = 10.0) -> int:
+    """The pid of ``python -m heli_service.record.process`` among ``parent``'s children."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        for entry in Path("/proc").iterdir():
+            if not entry.name.isdigit():
+                continue
+            try:
+                stat = (entry / "stat").read_text()
+                cmdline = (entry / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            ppid = int(stat.rsplit(")", 1)[1].split()[1])
+            if ppid == parent and RECORDER_MODULE.encode() in cmdline:
+                return int(entry.name)
+        time.sleep(0.05)
+    raise AssertionError(f"no recorder child of {parent}")
+
+
+@contextmanager
+def service(recordings: Path):
+    """``heli serve`` on a free loopback port and a client session to it."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen(
+        [heli_exe(), "serve", "--listen", endpoint, "--recordings", str(recordings)]
+        + ["--config", str(RELAXED)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("heli serve:"), line + proc.stderr.read()
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        session = zenoh.open(conf)
+        try:
+            yield proc, session
+        finally:
+            session.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(5)
+
+
+def ask(session, op: str, body=None, timeout: float = 5.0) -> tuple[dict | None, float]:
+    """The ok reply of ``op`` (None if none or an error) and how long it took [s]."""
+    began = time.monotonic()
+    payload = None if body is None else json.dumps(body)
+    for reply in session.get(f"heli/rig1/cmd/{op}", payload=payload, timeout=timeout):
+        took = time.monotonic() - began
+        return (json.loads(reply.ok.payload.to_string()) if reply.ok else None), took
+    return None, time.monotonic() - began
+
+
+def wait_running(session, samples: int = 500) -> dict:
+    deadline = time.monotonic() + 20
+    while time.monotonic() < deadline:
+        status, _ = ask(session, "status")
+        if status and status["state"] == "running" and status["samples"] >= samples:
+            return status
+        time.sleep(0.05)
+    raise AssertionError("the run did not get going")
+
+
+@pytest.mark.parametrize("how", [signal.SIGSTOP, signal.SIGKILL], ids=["sigstop", "sigkill"])
+def test_a_stalled_or_killed_recorder_leaves_the_service_answering(tmp_path, cli_env, how):
+    with service(tmp_path / "recordings") as (proc, session):
+        started, _ = ask(session, "start", {"duration_s": 30.0})
+        assert started is not None
+        wait_running(session)
+        pid = recorder_pid(proc.pid)
+        os.kill(pid, how)
+        try:
+            time.sleep(3.0)  # past recording.stall_s (2 s): the loop has noticed
+            status, took = ask(session, "status")
+            assert status is not None and status["state"] == "running" and took < 1.0, took
+            done = heli("cmd", "status", "--connect", proc.args[3], cwd=tmp_path, env=cli_env)
+            assert done.returncode == 0 and json.loads(done.stdout)["state"] == "running"
+            stopped, took = ask(session, "stop")
+            assert stopped is not None and took < 1.0, took
+            status, took = ask(session, "status")
+            assert took < 1.0, took
+        finally:
+            if how is signal.SIGSTOP:
+                try:
+                    os.kill(pid, signal.SIGCONT)
+                except ProcessLookupError:
+                    pass
+        last = status["last_run"]
+        print(f"{how.name}: stop answered in {took:.3f} s; last run {last}")
+        assert last["status"] == "stopped" and last["samples"] > 1000
+        assert "recording lost at" in last["reason"], last
+        cause = "stalled" if how is signal.SIGSTOP else "killed (SIGKILL)"
+        assert cause in last["reason"], last
+        partial = Path(last["recording"])
+        assert partial.name.endswith(".rrd.partial") and partial.exists()
+        with pytest.raises(ProcessLookupError):  # the recorder was killed, not left stopped
+            os.kill(pid, 0)
+    done = heli("report", "--partial", str(partial), cwd=tmp_path, env=cli_env)
+    assert done.returncode == 0, done.stderr
+    assert "the run did not end in this recording" in done.stdout
+
+
+def test_stop_right_after_a_stall_is_bounded_by_close_timeout(tmp_path):
+    """A stop before the stall is noticed waits at most recording.close_timeout_s (3 s)."""
+    with service(tmp_path / "recordings") as (proc, session):
+        ask(session, "start", {"duration_s": 30.0})
+        wait_running(session)
+        pid = recorder_pid(proc.pid)
+        os.kill(pid, signal.SIGSTOP)
+        try:
+            stopped, took = ask(session, "stop", timeout=10.0)
+        finally:
+            try:
+                os.kill(pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+        print(f"stop right after SIGSTOP answered in {took:.3f} s")
+        assert stopped is not None and took < 3.0 + 1.0, took
+        status, _ = ask(session, "status")
+        assert status["last_run"]["status"] == "stopped"
+        assert "recording lost" in status["last_run"]["reason"]
+
+
+@pytest.fixture()
+def full_disk(tmp_path):
+    """A 2 MB tmpfs (skipped where mounting is refused)."""
+    folder = tmp_path / "full"
+    folder.mkdir()
+    done = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(folder)],
+        capture_output=True,
+        text=True,
+    )
+    if done.returncode != 0:
+        pytest.skip(f"cannot mount a 2 MB tmpfs here: {done.stderr.strip()}")
+    yield folder
+    subprocess.run(["umount", "-l", str(folder)], check=False)
+
+
+@pytest.mark.parametrize("realtime", [True, False], ids=["recorder-process", "inline"])
+def test_a_full_disk_is_one_line_exit_1_and_a_readable_partial(
+    full_disk, tmp_path, cli_env, realtime
+):
+    record = full_disk / "x.rrd"
+    pace = ["--realtime", "--duration", "8"] if realtime else ["--duration", "40"]
+    done = heli(
+        "run", *pace, "--record", str(record), "--config", str(RELAXED), cwd=tmp_path, env=cli_env
+    )
+    print(done.stderr)
+    assert done.returncode == 1
+    assert_one_line_error(done, "recording lost at", "no space left", "heli report --partial")
+    partial = full_disk / "x.rrd.partial"
+    assert not record.exists() and partial.stat().st_size > 100_000
+    assert whole_length(partial) == partial.stat().st_size  # no torn last message
+    run = read_run(partial)
+    assert len(run.samples) > 1000 and not run.result
+    report = heli("report", "--partial", str(partial), cwd=tmp_path, env=cli_env)
+    assert report.returncode == 0 and "did not end" in report.stdout, report.stderr
+
+    # Into the disk that is now full: one line, and no empty file left behind.
+    again = full_disk / "y.rrd"
+    done = heli("run", *pace, "--record", str(again), cwd=tmp_path, env=cli_env)
+    assert done.returncode in (1, 2)
+    assert_one_line_error(done, "no space left")
+    assert [p.stat().st_size for p in full_disk.iterdir() if p.stat().st_size == 0] == []
+
+
+def test_a_read_only_folder_is_one_line_before_the_start(full_disk, tmp_path, cli_env):
+    subprocess.run(["mount", "-o", "remount,ro", str(full_disk)], check=True)
+    done = heli(
+        "run", "--duration", "1", "--record", str(full_disk / "x.rrd"), cwd=tmp_path, env=cli_env
+    )
+    assert done.returncode == 2
+    assert_one_line_error(done, "not writable")
+
+
+def test_the_partial_hint_tells_the_truth(tmp_path, cli_env):
+    """A recording that was never closed: refused with a hint that works, also once renamed."""
+    record = tmp_path / "x.rrd"
+    run = subprocess.Popen(
+        [heli_exe(), "run", "--realtime", "--duration", "30", "--record", str(record)]
+        + ["--config", str(RELAXED)],
+        cwd=tmp_path,
+        env=cli_env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    partial = tmp_path / "x.rrd.partial"
+    try:
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline and (
+            not partial.exists() or partial.stat().st_size < 300_000
+        ):
+            time.sleep(0.1)
+    finally:
+        run.kill()  # the control process dies: the recorder keeps what it has
+        run.wait(10)
+    time.sleep(1.0)
+    done = heli("report", str(partial), cwd=tmp_path, env=cli_env)
+    assert done.returncode == 2
+    assert_one_line_error(done, f"heli report --partial {partial}")
+    done = heli("report", "--partial", str(partial), cwd=tmp_path, env=cli_env)
+    assert done.returncode == 0, done.stderr
+    assert "did not end" in done.stdout and "no outcome" in done.stdout
+    renamed = tmp_path / "renamed.rrd"
+    partial.rename(renamed)
+    done = heli("report", str(renamed), cwd=tmp_path, env=cli_env)
+    assert_one_line_error(done, "incomplete", f"heli report --partial {renamed}")
+    done = heli("report", "--partial", "--json", str(renamed), cwd=tmp_path, env=cli_env)
+    assert done.returncode == 0
+    assert json.loads(done.stdout)["status"] == {"ppc": "did not end (unfinished recording)"}
+
+
+def test_a_run_that_did_not_end_well_is_named_and_reported_so(tmp_path, cli_env):
+    record = tmp_path / "x.rrd"
+    done = heli(
+        "run",
+        "--duration",
+        "3",
+        "--record",
+        str(record),
+        "--set",
+        "safety.pitch_limit_rad=0.25",
+        cwd=tmp_path,
+        env=cli_env,
+    )
+    assert done.returncode == 1
+    marked = tmp_path / "x.tripped.rrd"
+    assert marked.exists() and not record.exists(), list(tmp_path.iterdir())
+    assert read_run(marked).result["status"] == "tripped"
+    report = heli("report", str(marked), cwd=tmp_path, env=cli_env)
+    assert report.returncode == 0 and "the run tripped" in report.stdout, report.stdout
