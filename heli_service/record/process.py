@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import os
 import queue
+import select
 import signal
 import subprocess
 import sys
@@ -26,6 +27,9 @@ from heli_service.run.result import Event, json_safe
 from heli_service.run.schema import WIDTH
 
 RECORDER_NICE = 10  #: niceness the recorder process adds to its own
+#: how long the start of a run waits for the recorder to open its file [s] (~1 s here; it
+#: imports rerun and numpy, on a busy machine slower; rerun has hung on a full disk)
+START_TIMEOUT_S = 15.0
 
 #: Frame kinds on the pipe: a block of rows, an event, the final properties (then close).
 ROWS, EVENT, CLOSE = b"R", b"E", b"C"
@@ -73,13 +77,19 @@ class RecorderProcess:
             process_group=0,
         )
         assert self.proc.stdin is not None and self.proc.stdout is not None
-        line = self.proc.stdout.readline().decode(errors="replace").strip()
+        line = ""
+        if select.select([self.proc.stdout], [], [], START_TIMEOUT_S)[0]:
+            line = self.proc.stdout.readline().decode(errors="replace").strip()
         if line != "ready":
             self.proc.kill()
             self.proc.wait()
+            partial.unlink(missing_ok=True)  # the run does not start: no file of it is left
             if line.startswith("error: "):  # it could not open the file: its own words
                 raise RecordingError(line[len("error: ") :])
-            raise RecordingError(f"the recorder process for {partial} did not start")
+            raise RecordingError(
+                disk_cause(partial)
+                or f"the recorder process for {partial} did not start within {START_TIMEOUT_S:g} s"
+            )
         self._queue: queue.SimpleQueue = queue.SimpleQueue()
         self._queued = 0  #: frames queued (counted by the loop's thread only)
         self._written = 0  #: frames written to the pipe (counted by the feeder only)

@@ -368,12 +368,17 @@ def _end_time(result: RunResult) -> float:
     return float(result.samples[-1, COLUMN["time_s"]]) if len(result.samples) else 0.0
 
 
-def disk_cause(path: Path) -> str | None:
+NEARLY_FULL_BYTES = 256 * 1024  #: less free than this is a full disk (a second of run is ~0.4 MB)
+
+
+def disk_cause(path: Path, nearly_full_bytes: int = NEARLY_FULL_BYTES) -> str | None:
     """Why ``path`` cannot be written, when its folder says so (full, or not writable)."""
     folder = path.parent
     try:
-        if os.statvfs(folder).f_bavail == 0:
-            return f"no space left on the device of {folder}"
+        fs = os.statvfs(folder)
+        free = fs.f_bavail * fs.f_frsize
+        if free < nearly_full_bytes:  # rerun stops at its first failed write, not at 0 bytes
+            return f"no space left on the device of {folder} ({free // 1024} kB free)"
     except OSError:
         pass
     if not os.access(folder, os.W_OK):
@@ -429,7 +434,7 @@ class StreamWriter:
                 rec.flush(timeout_sec=5.0)
                 self._last_flush = time.monotonic()
                 # rerun's file sink may give up on a full disk without the flush saying so
-                self.error = disk_cause(self.partial)
+                self.error = disk_cause(self.partial, nearly_full_bytes=1)
         except Exception as exc:  # reported at close (and by the recorder process at once)
             self.error = write_cause(self.partial, exc)
 
