@@ -163,7 +163,8 @@ def open_stream(
         rec.set_sinks(rr.FileSink(str(path)), *extra_sinks, default_blueprint=blueprint)
     except Exception as exc:  # rerun reports I/O problems as assorted exception types
         keep_whole(path)  # no empty file left behind
-        raise RecordingError(f"cannot write recording {path}: {_plain(exc)}") from None
+        cause = disk_cause(path) or _plain(exc)
+        raise RecordingError(f"cannot write recording {path}: {cause}") from None
     return rec
 
 
