@@ -184,6 +184,7 @@ def close_stream(rec: rr.RecordingStream, timeout_s: float = 30.0) -> None:
 
 
 RRD_HEADER_BYTES = 12  #: an .rrd starts with its stream header ("RRF2", version, options)
+RRD_MAGIC = b"RRF2"
 _FRAME_HEAD = struct.Struct("<QQ")  #: then messages: kind and payload length, then the payload
 _END_KIND = 0  #: the end-of-stream message (the footer follows)
 
@@ -195,7 +196,8 @@ def whole_length(path: Path) -> int:
     reader refuses; the bytes before it are a readable recording without a footer.
     """
     with path.open("rb") as f:
-        if len(f.read(RRD_HEADER_BYTES)) < RRD_HEADER_BYTES:
+        head = f.read(RRD_HEADER_BYTES)
+        if len(head) < RRD_HEADER_BYTES or not head.startswith(RRD_MAGIC):
             return 0
         size = path.stat().st_size
         offset = RRD_HEADER_BYTES
