@@ -207,6 +207,9 @@ def test_a_run_that_raises_is_failed_in_exit_code_status_and_recording(tmp_path,
     assert_one_line_error(done, "run ended: failed: ZeroDivisionError")
     from heli_service.record.readback import read_run
 
-    run = read_run(target)
+    assert not target.exists()  # a run that failed is named so: x.failed.rrd
+    run = read_run(tmp_path / "x.failed.rrd")
     assert run.result["status"] == "failed"
     assert "ZeroDivisionError" in run.result["reason"]
+    report = heli("report", str(tmp_path / "x.failed.rrd"), cwd=tmp_path, env=cli_env)
+    assert report.returncode == 0 and "failed" in report.stdout

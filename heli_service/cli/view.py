@@ -251,7 +251,7 @@ def report(
     """Metrics of a recording (every run in it, for a comparison recording)."""
     from heli_service.record import compare as cmp
 
-    runs = cmp.load_recordings([recording], partial=partial)
+    runs = cmp.load_recordings([recording], partial=partial, empty=True)
     if as_json:
         document = cmp.metrics_document(runs)
         document["status"] = {run.label: outcome(run.result) for run in runs}

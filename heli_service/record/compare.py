@@ -63,15 +63,20 @@ def from_result(result: RunResult, label: str | None = None) -> RecordedRun:
 
 
 def load_recordings(
-    paths: Sequence[Path], labels: Sequence[str] | None = None, *, partial: bool = False
+    paths: Sequence[Path],
+    labels: Sequence[str] | None = None,
+    *,
+    partial: bool = False,
+    empty: bool = False,
 ) -> list[RecordedRun]:
     """Read runs from recordings, refusing incomplete files and files that are not heli runs.
 
     ``labels`` renames the runs in order (default: their own labels, made unique).
     ``partial`` also takes a recording that was never closed (a ``.partial``, or one without
-    its end-of-run record): what it holds, with an empty ``result``.
+    its end-of-run record): what it holds, with an empty ``result``. ``empty`` also takes a
+    closed run without samples (one that failed at its first sample: a report, not a plot).
     """
-    runs = [run for path in paths for run in _read_complete(Path(path), partial)]
+    runs = [run for path in paths for run in _read_complete(Path(path), partial, empty)]
     if labels is not None:
         if len(labels) != len(runs):
             raise ConfigError(
@@ -87,7 +92,7 @@ def load_recordings(
     return [replace(run, label=name) for run, name in zip(runs, names, strict=True)]
 
 
-def _read_complete(path: Path, partial: bool = False) -> list[RecordedRun]:
+def _read_complete(path: Path, partial: bool = False, empty: bool = False) -> list[RecordedRun]:
     """The runs of one recording that was closed whole, each with an outcome and samples
     (with ``partial``, also one that was not: its runs then have no outcome)."""
     hint = f"`heli report --partial {path}` reads what it holds"
@@ -102,7 +107,7 @@ def _read_complete(path: Path, partial: bool = False) -> list[RecordedRun]:
                 f"{path} is incomplete (no end-of-run record: the run did not close it, or it "
                 f"is still being written); {hint}"
             )
-        if len(run.samples) == 0:
+        if len(run.samples) == 0 and not (empty and run.result):
             raise RecordingError(f"{path} holds no samples")
     return runs
 
