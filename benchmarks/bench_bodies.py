@@ -24,15 +24,13 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import signal
-import subprocess
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import zenoh
-from bench_service import HELI, cmd, free_port
+from bench_service import cmd, serving
 from load import add_load_options, cpu_hog
 
 from heli_service.config import MAX_MOVES, ServiceConfig
@@ -148,30 +146,15 @@ def main() -> None:
         f"{LIMIT + 1} B, {args.huge} of 1 MiB"
     )
     with cpu_hog(args.hog), tempfile.TemporaryDirectory() as tmp:
-        folder = Path(tmp)
-        service_cfg = folder / "service.toml"
-        service_cfg.write_text(
+        service_toml = (
             "[safety]\ndeadline_miss_budget = 1000000000\n"
             f"[run]\nrealtime_priority = {args.priority}\n"
         )
-        endpoint = f"tcp/127.0.0.1:{free_port()}"
-        serve = subprocess.Popen(
-            [HELI, "serve", "--listen", endpoint, "--recordings", str(folder / "rec")]
-            + ["--config", str(service_cfg)],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            text=True,
-        )
-        try:
-            assert serve.stdout.readline().startswith("heli serve:")
-            with session(endpoint) as s:
-                pairs = [
-                    (one_run(endpoint, s, args, False), one_run(endpoint, s, args, True))
-                    for _ in range(args.pairs)
-                ]
-        finally:
-            serve.send_signal(signal.SIGTERM)
-            serve.wait(30)
+        with serving(Path(tmp), service_toml) as (endpoint, _), session(endpoint) as s:
+            pairs = [
+                (one_run(endpoint, s, args, False), one_run(endpoint, s, args, True))
+                for _ in range(args.pairs)
+            ]
         for i, (quiet, loud) in enumerate(pairs, 1):
             window = loud["window"]
             t0, t1 = window[0] - 0.05, window[1] + 0.05  # the burst's, and the same when quiet

@@ -19,15 +19,13 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
-import subprocess
 import tempfile
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
-from bench_service import HELI, cmd, free_port
+from bench_service import cmd, serving
 
 FLAT_MB_PER_RUN = 0.5  #: a slope below this over the last half reads "flat"
 
@@ -107,45 +105,28 @@ def main() -> None:
         f" {os.cpu_count()} CPUs, load avg {', '.join(f'{x:.2f}' for x in os.getloadavg())}"
         + (f", service env {' '.join(args.env)}" if args.env else "")
     )
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    with tempfile.TemporaryDirectory() as tmp:
-        serve = subprocess.Popen(
-            [HELI, "serve", "--listen", endpoint, "--recordings", tmp],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-            env=env,
+    with tempfile.TemporaryDirectory() as tmp, serving(Path(tmp), env=env) as (endpoint, serve):
+        cmd(endpoint, "status")
+        idle = status_kb(serve.pid)
+        print(f"  idle (one status answered): RSS {idle['VmRSS'] / 1024:6.1f} MB")
+        print(
+            "  run  length  status     samples  misses  service RSS   HWM [MB]  recorder peak [MB]"
         )
-        assert serve.stdout is not None
-        try:
-            assert serve.stdout.readline().startswith("heli serve:")
-            drain = threading.Thread(target=serve.stdout.read, daemon=True)  # its log lines
-            drain.start()
-            cmd(endpoint, "status")
-            idle = status_kb(serve.pid)
-            print(f"  idle (one status answered): RSS {idle['VmRSS'] / 1024:6.1f} MB")
+        watch = RecorderWatch(serve.pid)
+        rss_mb: list[float] = []
+        for n in range(1, args.runs + 1):
+            duration_s = args.duration[(n - 1) % len(args.duration)]
+            last = one_run(endpoint, duration_s)
+            time.sleep(0.2)
+            mem = status_kb(serve.pid)
+            rss_mb.append(mem["VmRSS"] / 1024)
             print(
-                "  run  length  status     samples  misses  service RSS   HWM [MB]"
-                "  recorder peak [MB]"
+                f"  {n:3d}  {duration_s:5g} s {last['status']:9s} {last['samples']:8d} "
+                f"{last['deadline_misses']:7d}  {rss_mb[-1]:11.1f} {mem['VmHWM'] / 1024:10.1f}"
+                f"  {watch.take() / 1024:18.1f}",
+                flush=True,
             )
-            watch = RecorderWatch(serve.pid)
-            rss_mb: list[float] = []
-            for n in range(1, args.runs + 1):
-                duration_s = args.duration[(n - 1) % len(args.duration)]
-                last = one_run(endpoint, duration_s)
-                time.sleep(0.2)
-                mem = status_kb(serve.pid)
-                rss_mb.append(mem["VmRSS"] / 1024)
-                print(
-                    f"  {n:3d}  {duration_s:5g} s {last['status']:9s} {last['samples']:8d} "
-                    f"{last['deadline_misses']:7d}  {rss_mb[-1]:11.1f} {mem['VmHWM'] / 1024:10.1f}"
-                    f"  {watch.take() / 1024:18.1f}",
-                    flush=True,
-                )
-            watch.close()
-        finally:
-            serve.send_signal(signal.SIGTERM)
-            serve.wait(30)
+        watch.close()
     half = rss_mb[len(rss_mb) // 2 :]
     slope = float(np.polyfit(np.arange(len(half)), half, 1)[0]) if len(half) > 1 else 0.0
     print(

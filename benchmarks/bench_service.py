@@ -26,7 +26,10 @@ import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -50,21 +53,38 @@ def cmd(endpoint: str, op: str, *args: str) -> dict:
     return json.loads(done.stdout)
 
 
-def service_run(duration_s: float, folder: Path, service_toml: str) -> dict:
-    """One run of ``heli serve`` configured by ``service_toml`` (its own config: a remote
-    start may not set the priority nor lift the budget)."""
+@contextmanager
+def serving(
+    folder: Path, service_toml: str = "", env: dict[str, str] | None = None
+) -> Iterator[tuple[str, subprocess.Popen]]:
+    """``heli serve`` on a free loopback port, configured by ``service_toml`` (a remote start
+    may not set the priority nor lift the budget), recording under ``folder``; yields its
+    endpoint and process, and stops it with SIGTERM."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     service_cfg = folder / "service.toml"
     service_cfg.write_text(service_toml)
     serve = subprocess.Popen(
-        [HELI, "serve", "--listen", endpoint, "--recordings", str(folder)]
+        [HELI, "serve", "--listen", endpoint, "--recordings", str(folder / "recordings")]
         + ["--config", str(service_cfg)],
         stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
+        stderr=subprocess.DEVNULL,
         text=True,
+        env=env,
     )
+    assert serve.stdout is not None
     try:
         assert serve.stdout.readline().startswith("heli serve:")
+        # its log lines, read so that a full pipe never blocks it
+        threading.Thread(target=serve.stdout.read, daemon=True).start()
+        yield endpoint, serve
+    finally:
+        serve.send_signal(signal.SIGTERM)
+        serve.wait(30)
+
+
+def service_run(duration_s: float, folder: Path, service_toml: str) -> dict:
+    """One run of ``heli serve`` configured by ``service_toml``, watched by a monitor."""
+    with serving(folder, service_toml) as (endpoint, _):
         total = round(duration_s * 1000)
         monitor = subprocess.Popen(
             [
@@ -89,9 +109,6 @@ def service_run(duration_s: float, folder: Path, service_toml: str) -> dict:
         while (status := cmd(endpoint, "status"))["state"] != "idle":
             time.sleep(0.2)
         return {"started": started, "status": status, "received": received}
-    finally:
-        serve.send_signal(signal.SIGTERM)
-        serve.wait(30)
 
 
 def main() -> None:

@@ -56,7 +56,8 @@ def run_serial(port: str, tmp_path: Path, env, *extra: str, duration: float = 5.
         timeout=120,
         env=env,
     )
-    return done, target
+    written = sorted(tmp_path.glob("serial*.rrd"))  # a run that did not end well is named so
+    return done, written[0] if len(written) == 1 else target
 
 
 def _late_error(run, after_s: float = 2.0) -> float:
@@ -127,6 +128,7 @@ def test_freeze_trips_the_host_and_the_device_watchdog_zeroes_outputs(emulator, 
     done, target = run_serial(device.port, tmp_path, cli_env)
     assert_one_line_error(done, "stale data")
     assert done.returncode == 1
+    assert target.name == "serial.tripped.rrd"
     run = read_run(target)
     assert run.result["status"] == "tripped" and 500 < len(run.samples) < 5000
     log = device.stop()
@@ -142,6 +144,7 @@ def test_device_vanishing_mid_run(emulator, tmp_path, cli_env):
     done, target = run_serial(device.port, tmp_path, cli_env)
     assert_one_line_error(done, "vanished")
     assert done.returncode == 1
+    assert target.name == "serial.fault.rrd"
     run = read_run(target)  # readable up to the fault
     assert run.result["status"] == "fault" and 300 < len(run.samples) < 3000
     for name in ("pitch", "yaw", "v_pitch", "v_yaw", "u_pitch", "u_yaw", "weight_norm"):
