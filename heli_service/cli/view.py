@@ -265,8 +265,14 @@ def report(
                 f"{run.label}: the run did not end in this recording: {len(run.samples)} samples, "
                 f"to t = {run.column('time_s')[-1]:.2f} s, no outcome"
             )
-        elif run.result.get("status") not in (str(Status.COMPLETED), str(Status.STOPPED)):
+        elif not _ended_well(run.result):
             out.print(f"{run.label}: the run {said}")
+
+
+def _ended_well(result: dict[str, Any]) -> bool:
+    """The recorded status is one that :attr:`Status.ok` calls good (an unknown one is not)."""
+    status = result.get("status")
+    return status in set(Status) and Status(status).ok
 
 
 def outcome(result: dict[str, Any]) -> str:
