@@ -83,22 +83,23 @@ def _within(inner: VoltageLimits, outer: VoltageLimits) -> bool:
     )
 
 
-#: The limits a remote start may only tighten, each with its value in a config and whether
-#: a larger value is tighter (a longer miss window counts more misses against one budget).
-_TIGHTEN_ONLY: dict[str, tuple[Callable[[Config], float], bool]] = {
-    "safety.pitch_limit_rad": (lambda c: c.safety.pitch_limit_rad, False),
-    "safety.yaw_limit_rad": (lambda c: c.safety.yaw_limit_rad, False),
-    "safety.deadline_miss_budget": (lambda c: c.safety.deadline_miss_budget, False),
-    "safety.deadline_miss_window_s": (lambda c: c.safety.deadline_miss_window_s, True),
-    "controller.u_max": (lambda c: c.controller.u_max[0], False),
-    "plant.limits.pitch_v": (lambda c: -c.plant.voltage_limits().pitch_min, False),
-    "plant.limits.yaw_v": (lambda c: -c.plant.voltage_limits().yaw_min, False),
-}
-#: ... and the second component of those that have two (u_max per axis, a limit's max)
-_TIGHTEN_ONLY_2: dict[str, Callable[[Config], float]] = {
-    "controller.u_max": lambda c: c.controller.u_max[1],
-    "plant.limits.pitch_v": lambda c: c.plant.voltage_limits().pitch_max,
-    "plant.limits.yaw_v": lambda c: c.plant.voltage_limits().yaw_max,
+#: The limits a remote start may only tighten: each key's magnitudes in a config (two for a
+#: pair: u_max per axis, a voltage limit's min and max) and whether a larger value is tighter
+#: (a longer miss window counts more misses against one budget).
+_TIGHTEN_ONLY: dict[str, tuple[Callable[[Config], tuple[float, ...]], bool]] = {
+    "safety.pitch_limit_rad": (lambda c: (c.safety.pitch_limit_rad,), False),
+    "safety.yaw_limit_rad": (lambda c: (c.safety.yaw_limit_rad,), False),
+    "safety.deadline_miss_budget": (lambda c: (c.safety.deadline_miss_budget,), False),
+    "safety.deadline_miss_window_s": (lambda c: (c.safety.deadline_miss_window_s,), True),
+    "controller.u_max": (lambda c: tuple(c.controller.u_max), False),
+    "plant.limits.pitch_v": (
+        lambda c: (-c.plant.voltage_limits().pitch_min, c.plant.voltage_limits().pitch_max),
+        False,
+    ),
+    "plant.limits.yaw_v": (
+        lambda c: (-c.plant.voltage_limits().yaw_min, c.plant.voltage_limits().yaw_max),
+        False,
+    ),
 }
 TIGHTEN_ONLY_KEYS: tuple[str, ...] = tuple(_TIGHTEN_ONLY)
 
@@ -111,12 +112,8 @@ def tighten_only(base: Config, requested: Config) -> None:
     may be smaller in magnitude (the deadline-miss window: longer), never larger; the
     ConfigError names the key.
     """
-    for key, (value, larger_is_tighter) in _TIGHTEN_ONLY.items():
-        pairs = [(value(base), value(requested))]
-        if key in _TIGHTEN_ONLY_2:
-            second = _TIGHTEN_ONLY_2[key]
-            pairs.append((second(base), second(requested)))
-        for allowed, asked in pairs:
+    for key, (magnitudes, larger_is_tighter) in _TIGHTEN_ONLY.items():
+        for allowed, asked in zip(magnitudes(base), magnitudes(requested), strict=True):
             looser = asked < allowed if larger_is_tighter else asked > allowed
             if looser:
                 raise ConfigError(
