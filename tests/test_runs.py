@@ -26,6 +26,7 @@ from heli_service.run.result import Event, RunInfo, RunResult
 from heli_service.run.safety import check_start, tighten_only
 from heli_service.run.schema import EventKind, PlantKind, Status
 from heli_service.service.protocol import (
+    LastRun,
     RequestError,
     ServiceState,
     StartRequest,
@@ -136,6 +137,14 @@ class Rig:
     def close(self) -> None:
         self.manager.close("test over")
         self.manager.join()
+
+    def run_to_end(self, **request: Any) -> tuple[str, LastRun | None]:
+        """Start a run, wait for its end, close the manager: (the run's id, how it ended)."""
+        try:
+            run_id = start(self.manager, **request)
+            return run_id, self.wait_idle().last_run
+        finally:
+            self.close()
 
 
 @pytest.fixture()
@@ -268,11 +277,7 @@ def test_a_run_whose_loop_raises_ends_failed_with_its_samples(tmp_path):
 
     tap = MemoryTap(breaks)
     rig = Rig(tmp_path, tap=tap)
-    try:
-        run_id = start(rig.manager, duration_s=5.0)
-        last = rig.wait_idle().last_run
-    finally:
-        rig.close()
+    run_id, last = rig.run_to_end(duration_s=5.0)
     assert last is not None and last.run_id == run_id and last.status is Status.FAILED
     assert last.reason == "RuntimeError: tap broke" and last.samples == 49
     assert tap.result is not None and tap.result.status is Status.FAILED  # the taps were closed
@@ -292,11 +297,7 @@ class Unstartable(MemoryTap):
 
 def test_a_run_that_cannot_start_is_reported_failed_by_the_manager(tmp_path):
     rig = Rig(tmp_path, tap=Unstartable())
-    try:
-        run_id = start(rig.manager, duration_s=5.0)
-        last = rig.wait_idle().last_run
-    finally:
-        rig.close()
+    run_id, last = rig.run_to_end(duration_s=5.0)
     assert last is not None and last.run_id == run_id and last.status is Status.FAILED
     assert last.reason == "RuntimeError: tap did not start" and last.recording is None
     assert [(r, e.kind, e.data["status"]) for r, e in rig.published] == [
