@@ -28,7 +28,14 @@ from heli_service.core.model import AXES
 from heli_service.errors import DriverError, SafetyTrip
 from heli_service.run.plant import open_plant
 from heli_service.run.realtime import Pacer, realtime_thread
-from heli_service.run.result import Event, RunInfo, RunResult, metrics_of, new_run_info
+from heli_service.run.result import (
+    Event,
+    RunInfo,
+    RunResult,
+    metrics_of,
+    new_run_info,
+    run_stopped,
+)
 from heli_service.run.safety import Supervisor, check_start
 from heli_service.run.schema import COLUMN, WIDTH, EventKind, Status, sample_row
 
@@ -99,7 +106,11 @@ class EventLog:
         self._taps = taps
 
     def emit(self, step: int, time_s: float, kind: EventKind, message: str, **data: Any) -> None:
-        event = Event(step, time_s, kind, message, data)
+        """Log an event made of these fields."""
+        self.add(Event(step, time_s, kind, message, data))
+
+    def add(self, event: Event) -> None:
+        """Log ``event``: keep it and hand it to every tap."""
         self.events.append(event)
         for tap in self._taps:
             tap.on_event(event)
@@ -334,16 +345,10 @@ class _Run:
                 f"{self.driver.kind} link: {summary}",
                 **driver_stats,
             )
-        self.log.emit(
-            self.done,
-            end_t,
-            EventKind.RUN_STOPPED,
-            f"run {info.run_id} ended: {self.status}"
-            + (f" ({self.reason})" if self.reason else ""),
-            status=str(self.status),
-            reason=self.reason,
-            samples=self.done,
-            deadline_misses=self.misses,
+        self.log.add(
+            run_stopped(
+                info.run_id, self.done, end_t, self.status, self.reason, self.done, self.misses
+            )
         )
         events = self.log.events
         result = RunResult(

@@ -138,6 +138,25 @@ class RunResult:
         )
 
 
+def run_stopped(
+    run_id: str, step: int, time_s: float, status: Status, reason: str, samples: int, misses: int
+) -> Event:
+    """The ``run_stopped`` event: how run ``run_id`` ended (the loop's, or the service's own
+    for a run whose loop could not tell it)."""
+    return Event(
+        step,
+        time_s,
+        EventKind.RUN_STOPPED,
+        f"run {run_id} ended: {status}" + (f" ({reason})" if reason else ""),
+        {
+            "status": str(status),
+            "reason": reason,
+            "samples": samples,
+            "deadline_misses": misses,
+        },
+    )
+
+
 def new_run_info(cfg: Config, plant_kind: str) -> RunInfo:
     """A readable, unique, time-sortable run id: ``20261213T080102Z-ppc-3fa2c1``."""
     now = datetime.now(UTC)

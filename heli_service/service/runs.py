@@ -23,9 +23,9 @@ from heli_service.errors import HeliError
 from heli_service.run.loop import RunControl, Tap, run_experiment
 from heli_service.run.plant import open_plant
 from heli_service.run.realtime import bound_heap, trim_heap
-from heli_service.run.result import Event, RunInfo, Scalar, new_run_info
+from heli_service.run.result import Event, RunInfo, new_run_info, run_stopped
 from heli_service.run.safety import check_reference, check_start, tighten_only
-from heli_service.run.schema import EventKind, Status, Variant
+from heli_service.run.schema import Status, Variant
 from heli_service.service.protocol import (
     LastRun,
     ReferenceRequest,
@@ -285,18 +285,7 @@ class RunManager:
         last = LastRun(
             run.run_id, Status.FAILED, error, 0, 0, wall_s, None, dict(self._loop_stats())
         )
-        fields: dict[str, Scalar] = {
-            "status": str(last.status),
-            "reason": error,
-            "samples": 0,
-            "deadline_misses": 0,
-        }
-        self._publish(
-            run.run_id,
-            Event(
-                0, 0.0, EventKind.RUN_STOPPED, f"run {run.run_id} ended: failed ({error})", fields
-            ),
-        )
+        self._publish(run.run_id, run_stopped(run.run_id, 0, 0.0, Status.FAILED, error, 0, 0))
         return last
 
     # -- commands during a run ----------------------------------------------------------------
