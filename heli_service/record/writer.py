@@ -85,6 +85,9 @@ def check_writable(path: Path, option: str = "--record") -> None:
     except OSError as exc:
         raise RecordingError(f"folder {folder} is not writable ({exc.strerror}); {pick}") from None
     probe.unlink()
+    full = disk_cause(path)  # rerun can hang opening a sink on a full disk: refuse it here
+    if full is not None:
+        raise RecordingError(f"{full}; {pick}")
 
 
 def send_styles(rec: rr.RecordingStream, root: str = "", label: str = "", index: int = 0) -> None:
