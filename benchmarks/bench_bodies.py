@@ -10,7 +10,10 @@ process than the service) half-way through:
 * ``--status`` ``cmd/status`` queries with a body of exactly the limit;
 * ``--oversized`` queries one byte over the limit and ``--huge`` of 1 MiB, refused unread.
 
-All of a burst's queries are in flight at once. Prints, for each run, its deadline misses
+All of a burst's queries are in flight at once. The sender stands in for a remote operator:
+on a rig its work is done by another computer, here it shares the 2 cores with the service, so
+it runs at ``--sender-nice`` 19 (every thread of this process) and what is measured is what the
+service does with the bodies; ``--sender-nice 0`` measures the sender's CPU competing too. Prints, for each run, its deadline misses
 (lateness + compute over the period) over the whole run and within the burst's window (the
 same window of the quiet run), the worst lateness in that window, and how the burst was
 answered (ok / refused, how long it took).
@@ -66,6 +69,12 @@ def session(endpoint: str) -> zenoh.Session:
     return zenoh.open(conf)
 
 
+def renice_self(nice: int) -> None:
+    """Every thread of this process (Zenoh's included) at ``nice``: Linux nice is per thread."""
+    for tid in os.listdir("/proc/self/task"):
+        os.setpriority(os.PRIO_PROCESS, int(tid), nice)
+
+
 def status(s: zenoh.Session) -> dict:
     for reply in s.get(f"heli/{RIG}/cmd/status", timeout=10):
         return json.loads(reply.ok.payload.to_string())
@@ -118,12 +127,14 @@ def one_run(endpoint: str, s: zenoh.Session, args: argparse.Namespace, fire: boo
     return {"last": last["last_run"], "window": window, "burst": fired}
 
 
-def misses_in(run, t0: float, t1: float, period: float) -> tuple[int, float]:
+def misses_in(run, t0: float, t1: float, period: float) -> tuple[int, float, float]:
+    """Deadline misses within [t0, t1] s, and there the worst lateness and compute [µs]."""
     t = run.column("time_s")
     late = run.column("lateness_s")
-    busy = late + run.column("compute_s")
+    compute = run.column("compute_s")
     inside = (t >= t0) & (t <= t1)
-    return int((busy[inside] > period).sum()), float(late[inside].max() * 1e6)
+    misses = int((late[inside] + compute[inside] > period).sum())
+    return misses, float(late[inside].max() * 1e6), float(compute[inside].max() * 1e6)
 
 
 def main() -> None:
@@ -134,6 +145,9 @@ def main() -> None:
     parser.add_argument("--oversized", type=int, default=50, help="queries 1 byte over the limit")
     parser.add_argument("--huge", type=int, default=10, help="1 MiB queries")
     parser.add_argument("--pairs", type=int, default=2, help="quiet/burst pairs, alternating")
+    parser.add_argument(
+        "--sender-nice", type=int, default=19, help="nice of this (sending) process, 0-19"
+    )
     add_load_options(parser)
     args = parser.parse_args()
     from heli_service.record.readback import read_run
@@ -143,7 +157,7 @@ def main() -> None:
         f"{os.cpu_count()} CPUs, load avg {', '.join(f'{x:.2f}' for x in os.getloadavg())}, "
         f"{'beside a CPU hog' if args.hog else 'no other load'}, body limit {LIMIT} B; burst: "
         f"{args.reference} reference + {args.status} status of {LIMIT} B, {args.oversized} of "
-        f"{LIMIT + 1} B, {args.huge} of 1 MiB"
+        f"{LIMIT + 1} B, {args.huge} of 1 MiB; sender at nice {args.sender_nice}"
     )
     with cpu_hog(args.hog), tempfile.TemporaryDirectory() as tmp:
         service_toml = (
@@ -151,10 +165,12 @@ def main() -> None:
             f"[run]\nrealtime_priority = {args.priority}\n"
         )
         with serving(Path(tmp), service_toml) as (endpoint, _), session(endpoint) as s:
+            renice_self(args.sender_nice)  # after the service started: it must not inherit it
             pairs = [
                 (one_run(endpoint, s, args, False), one_run(endpoint, s, args, True))
                 for _ in range(args.pairs)
             ]
+        in_window = {"quiet": [], "burst": []}
         for i, (quiet, loud) in enumerate(pairs, 1):
             window = loud["window"]
             t0, t1 = window[0] - 0.05, window[1] + 0.05  # the burst's, and the same when quiet
@@ -162,12 +178,14 @@ def main() -> None:
                 last = out["last"]
                 run = read_run(last["recording"])
                 n = len(run.samples)
-                inside, worst = misses_in(run, t0, t1, 1.0 / run.config.run.rate_hz)
+                inside, worst, compute = misses_in(run, t0, t1, 1.0 / run.config.run.rate_hz)
+                in_window[name].append(inside)
                 late = run.column("lateness_s") * 1e6
                 print(
                     f"  pair {i} {name}: {last['status']}, {n} samples, deadline misses "
                     f"{last['deadline_misses']} ({last['deadline_misses'] / n:.2%}); in "
-                    f"[{t0:.2f}, {t1:.2f}] s: {inside} misses, lateness max {worst:.0f} µs; "
+                    f"[{t0:.2f}, {t1:.2f}] s: {inside} misses, lateness max {worst:.0f} µs, compute max "
+                    f"{compute:.0f} µs; "
                     f"run lateness p99 {np.percentile(late, 99):.0f} µs, max {late.max():.0f} µs"
                 )
             fired = loud["burst"]
@@ -176,6 +194,12 @@ def main() -> None:
                 f"answered in {fired['wall_s'] * 1e3:.0f} ms: {fired['ok']} ok, "
                 f"{fired['refused']} refused, {fired['silent']} unanswered"
             )
+        quiet_sum, burst_sum = sum(in_window["quiet"]), sum(in_window["burst"])
+        print(
+            f"misses within the burst's window, summed over {args.pairs} pairs: quiet {quiet_sum} "
+            f"{in_window['quiet']}, burst {burst_sum} {in_window['burst']}: "
+            f"{burst_sum - quiet_sum:+d} with the burst"
+        )
 
 
 if __name__ == "__main__":

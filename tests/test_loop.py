@@ -83,7 +83,7 @@ def test_sample_row_puts_every_signal_in_its_named_column():
 def test_block_feeder_hands_every_row_once_in_order(block):
     rows = np.arange(50.0 * 2).reshape(50, 2)
     tap = RecordingTap()
-    feeder = BlockFeeder([tap], rows, block, every_s=0.0)
+    feeder = BlockFeeder([tap], EventLog([tap]), rows, block, every_s=0.0)
     for done in range(1, 51):
         feeder.after(done)
         if block:
@@ -94,6 +94,27 @@ def test_block_feeder_hands_every_row_once_in_order(block):
         assert all(len(b) == block for b in tap.blocks[:-1])
     else:  # by time: only at whole thousands of rows, so here once, at the end
         assert len(tap.blocks) == 1
+
+
+def test_an_event_a_tap_tells_from_a_block_reaches_every_tap_at_once():
+    """A tap that finds something out when handed a block (a recorder lost) returns an event;
+    the feeder logs it then, to every tap, not at the end of the run."""
+    lost = Event(3, 0.003, EventKind.RECORDER, "recording lost", {"error": "stalled"})
+
+    class Telling(RecordingTap):
+        def on_block(self, rows):
+            super().on_block(rows)
+            return lost if len(self.blocks) == 2 else None
+
+    teller, other = Telling(), RecordingTap()
+    log = EventLog([teller, other])
+    feeder = BlockFeeder([teller, other], log, np.zeros((10, 2)), 2, every_s=0.0)
+    feeder.after(2)
+    assert log.events == [] and other.events == []
+    feeder.after(4)
+    assert log.events == [lost] and other.events == [lost] and teller.events == [lost]
+    feeder.after(10)
+    assert log.events == [lost]
 
 
 def test_saturation_watch_logs_onsets_at_most_once_per_quiet_time():

@@ -6,7 +6,9 @@ and properties from DESIGN §2 (checked by hypothesis).
 
 from __future__ import annotations
 
+import itertools
 import math
+import random
 
 import pytest
 from hypothesis import assume, given, settings
@@ -332,6 +334,45 @@ def test_steps_continuity_and_targets(ref: Steps) -> None:
     end = ref.at(max(ref.times_s) + ref.transition_s + 1.0)
     assert (end.pitch, end.yaw) == pytest.approx((ref.pitch[-1], ref.yaw[-1]), abs=1e-15)
     assert end[2:] == (0.0, 0.0, 0.0, 0.0)
+
+
+def _superposed(ref: Steps, t: float) -> tuple[float, ...]:
+    """Steps' definition written out: every begun move's smooth increment, summed."""
+    total = [ref.initial_pitch, ref.initial_yaw, 0.0, 0.0, 0.0, 0.0]
+    prev = (ref.initial_pitch, ref.initial_yaw)
+    T = ref.transition_s
+    for start, *target in zip(ref.times_s, ref.pitch, ref.yaw, strict=True):
+        if t >= start:
+            s, ds, dds = smoothstep((t - start) / T)
+            for axis in (0, 1):
+                step = target[axis] - prev[axis]
+                total[axis] += step * s
+                total[2 + axis] += step * ds / T
+                total[4 + axis] += step * dds / T**2
+        prev = (target[0], target[1])
+    return tuple(total)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    gaps=st.lists(st.floats(0.0, 2.0), min_size=1, max_size=64),
+    transition_s=st.floats(0.05, 3.0),
+    seed=st.integers(0, 2**16),
+)
+def test_steps_sums_only_the_moves_under_way(gaps, transition_s, seed) -> None:
+    """Summing from the last finished move's set-point equals summing every move."""
+    rng = random.Random(seed)
+    times = tuple(itertools.accumulate(gaps))
+    ref = Steps(
+        times_s=times,
+        pitch=tuple(rng.uniform(-0.7, 0.7) for _ in times),
+        yaw=tuple(rng.uniform(-3.0, 3.0) for _ in times),
+        transition_s=transition_s,
+        initial_pitch=rng.uniform(-0.5, 0.5),
+        initial_yaw=rng.uniform(-1.0, 1.0),
+    )
+    for t in [rng.uniform(-1.0, times[-1] + transition_s + 1.0) for _ in range(20)] + [*times]:
+        assert tuple(ref.at(t)) == pytest.approx(_superposed(ref, t), rel=1e-12, abs=1e-12)
 
 
 @pytest.mark.parametrize(

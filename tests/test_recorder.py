@@ -100,6 +100,8 @@ def wait_running(session, samples: int = 500) -> dict:
 @pytest.mark.parametrize("how", [signal.SIGSTOP, signal.SIGKILL], ids=["sigstop", "sigkill"])
 def test_a_stalled_or_killed_recorder_leaves_the_service_answering(tmp_path, cli_env, how):
     with service(tmp_path / "recordings") as (proc, session):
+        told = []  # the recorder events monitors hear, as they happen
+        events = session.declare_subscriber("heli/rig1/event/recorder", told.append)
         started, _ = ask(session, "start", {"duration_s": 30.0})
         assert started is not None
         wait_running(session)
@@ -107,6 +109,11 @@ def test_a_stalled_or_killed_recorder_leaves_the_service_answering(tmp_path, cli
         os.kill(pid, how)
         try:
             time.sleep(3.0)  # past recording.stall_s (2 s): the loop has noticed
+            assert len(told) == 1, "the loss is told during the run"
+            live = json.loads(told[0].payload.to_string())
+            assert "the run goes on unrecorded" in live["message"], live
+            assert live["time_s"] >= 0.399, live  # the last 200-row block before sample 500
+            events.undeclare()
             status, took = ask(session, "status")
             assert status is not None and status["state"] == "running" and took < 1.0, took
             done = heli("cmd", "status", "--connect", proc.args[3], cwd=tmp_path, env=cli_env)
@@ -136,8 +143,10 @@ def test_a_stalled_or_killed_recorder_leaves_the_service_answering(tmp_path, cli
     assert "the run did not end in this recording" in done.stdout
 
 
-def test_stop_right_after_a_stall_is_bounded_by_close_timeout(tmp_path):
-    """A stop before the stall is noticed waits at most recording.close_timeout_s (3 s)."""
+def test_stop_right_after_a_stall_answers_at_once_and_status_tells_the_end(tmp_path):
+    """A stop before the stall is noticed: the loop stops (0 V) and the stop is answered
+    within 1 s, without the outcome; status says ``stopping`` while the recording is closed
+    (at most recording.close_timeout_s, 3 s), then how the run ended."""
     with service(tmp_path / "recordings") as (proc, session):
         ask(session, "start", {"duration_s": 30.0})
         wait_running(session)
@@ -145,16 +154,26 @@ def test_stop_right_after_a_stall_is_bounded_by_close_timeout(tmp_path):
         os.kill(pid, signal.SIGSTOP)
         try:
             stopped, took = ask(session, "stop", timeout=10.0)
+            print(f"stop right after SIGSTOP answered in {took:.3f} s")
+            assert stopped is not None and took < 1.0, took
+            assert stopped["stopped"] and stopped["last_run"] is None, stopped
+            status, took = ask(session, "status")
+            assert status["state"] == "stopping" and took < 1.0, (status, took)
+            samples = status["samples"]
+            deadline = time.monotonic() + 3.0 + 2.0
+            while status["state"] != "idle" and time.monotonic() < deadline:
+                time.sleep(0.1)
+                status, took = ask(session, "status")
+                assert took < 1.0, took
         finally:
             try:
                 os.kill(pid, signal.SIGCONT)
             except ProcessLookupError:
                 pass
-        print(f"stop right after SIGSTOP answered in {took:.3f} s")
-        assert stopped is not None and took < 3.0 + 1.0, took
-        status, _ = ask(session, "status")
-        assert status["last_run"]["status"] == "stopped"
-        assert "recording lost" in status["last_run"]["reason"]
+        assert status["state"] == "idle", status
+        last = status["last_run"]
+        assert last["status"] == "stopped" and last["samples"] == samples, (last, samples)
+        assert "recording lost" in last["reason"]
 
 
 @pytest.fixture()

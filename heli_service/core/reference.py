@@ -6,6 +6,7 @@ Each reference is a small frozen object with ``at(t)`` returning a :class:`RefSa
 from __future__ import annotations
 
 import math
+from bisect import bisect_left, bisect_right
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
@@ -85,6 +86,7 @@ class Steps:
 
     ``times_s[i]`` is when the move to ``(pitch[i], yaw[i])`` starts; each move lasts
     ``transition_s``. Before the first time the reference holds ``(initial_pitch, initial_yaw)``.
+    ``times_s`` is non-decreasing (``[reference]`` validation refuses anything else).
     """
 
     times_s: Sequence[float] = (1.0,)
@@ -94,22 +96,38 @@ class Steps:
     initial_pitch: float = 0.0
     initial_yaw: float = 0.0
 
+    def __str__(self) -> str:
+        # events and logs: a line, not the 3 × 64 numbers the repr holds (~0.2 ms to format)
+        n = len(self.times_s)
+        span = f"{self.times_s[0]:g} s" if n == 1 else f"{self.times_s[0]:g}–{self.times_s[-1]:g} s"
+        return (
+            f"Steps({n} move{'s' if n != 1 else ''} at {span}, last to pitch {self.pitch[-1]:g}, "
+            f"yaw {self.yaw[-1]:g} rad, transition {self.transition_s:g} s)"
+        )
+
     def at(self, t: float) -> RefSample:
-        # Superpose one smooth increment per move, so overlapping moves stay C².
-        p, y = self.initial_pitch, self.initial_yaw
+        # Superpose one smooth increment per move, so overlapping moves stay C². The moves
+        # already over add up to the last one's set-point, so only those still under way are
+        # summed: bisection makes a sample O(log n) in the moves, not O(n).
+        k1, k2 = 1.0 / self.transition_s, 1.0 / self.transition_s**2
+        times, pitch, yaw = self.times_s, self.pitch, self.yaw
+        begun = bisect_right(times, t)
+        # over: (t - start)·k1 ≥ 1, smoothstep's own test, so the two agree at the boundary
+        over = bisect_left(times, True, hi=begun, key=lambda start: (t - start) * k1 < 1.0)
+        if over:
+            p, y = pitch[over - 1], yaw[over - 1]
+        else:
+            p, y = self.initial_pitch, self.initial_yaw
         dp = dy = ap = ay = 0.0
         prev_p, prev_y = p, y
-        k1, k2 = 1.0 / self.transition_s, 1.0 / self.transition_s**2
-        for start, target_p, target_y in zip(self.times_s, self.pitch, self.yaw, strict=True):
-            if t < start:
-                break
-            s, ds, dds = smoothstep((t - start) * k1)
-            step_p, step_y = target_p - prev_p, target_y - prev_y
+        for i in range(over, begun):
+            s, ds, dds = smoothstep((t - times[i]) * k1)
+            step_p, step_y = pitch[i] - prev_p, yaw[i] - prev_y
             p += step_p * s
             y += step_y * s
             dp += step_p * ds * k1
             dy += step_y * ds * k1
             ap += step_p * dds * k2
             ay += step_y * dds * k2
-            prev_p, prev_y = target_p, target_y
+            prev_p, prev_y = pitch[i], yaw[i]
         return RefSample(p, y, dp, dy, ap, ay)

@@ -266,8 +266,9 @@ class Recorder:
 
     The loop never waits on the recorder without a bound. A recorder that dies, stalls or
     cannot write (a full disk) is noticed when a block is handed over (no per-sample cost) and
-    the run **goes on, unrecorded, and says so**: at its end the result gets a
-    :attr:`~heli_service.run.schema.EventKind.RECORDER` event and its reason says the
+    the run **goes on, unrecorded, and says so**: a
+    :attr:`~heli_service.run.schema.EventKind.RECORDER` event at once (monitors see it live),
+    completed at the end with where the flushed part is, and the run's reason says the
     recording was lost; what was flushed stays as a readable ``.partial``
     (``heli report --partial``). Closing waits at most ``recording.close_timeout_s``.
     A run that did not end well is closed as ``<name>.<status>.rrd`` (see :func:`final_path`).
@@ -289,6 +290,7 @@ class Recorder:
         self.background = background
         self.close_timeout_s = 3.0
         self.loss: Loss | None = None
+        self._told: Event | None = None  #: the loss as told during the run
         self._last = (0, 0.0)  #: step and time of the last row handed over
         self._sink: StreamWriter | RecorderProcess | None = None
 
@@ -306,17 +308,26 @@ class Recorder:
             self._sink = StreamWriter(*spec)
             self._sink.start(run_properties(run))
 
-    def on_block(self, rows: np.ndarray) -> None:
-        """Record a block of loop rows (and see whether the recorder is still there)."""
+    def on_block(self, rows: np.ndarray) -> Event | None:
+        """Record a block of loop rows (and see whether the recorder is still there): the
+        event that says the recording was lost, when this block finds it so."""
         if self._sink is None or self.loss is not None:
-            return
+            return None
         sink = self._sink
         error = sink.error if isinstance(sink, StreamWriter) else sink.lost()
         if error is not None:
-            self.loss = Loss(error, *self._last)
-            return
+            loss = self.loss = Loss(error, *self._last)
+            self._told = Event(
+                loss.step,
+                loss.time_s,
+                EventKind.RECORDER,
+                f"recording lost at {loss.time_s:.2f} s: {error}; the run goes on unrecorded",
+                {"error": error},
+            )
+            return self._told
         self._sink.rows(rows)
         self._last = (int(rows[-1, COLUMN["step"]]), float(rows[-1, COLUMN["time_s"]]))
+        return None
 
     def on_event(self, event: Event) -> None:
         """Record one event."""
@@ -363,8 +374,12 @@ class Recorder:
             f"recording lost at {loss.time_s:.2f} s: {loss.error}; {where}",
             {"error": loss.error, "partial": str(self.partial) if kept else "", "bytes": kept},
         )
-        at = next((i for i, e in enumerate(result.events) if e.step > loss.step), None)
-        result.events.insert(len(result.events) if at is None else at, event)
+        told = next((i for i, e in enumerate(result.events) if e is self._told), None)
+        if told is not None:  # the event told during the run, completed
+            result.events[told] = event
+        else:
+            at = next((i for i, e in enumerate(result.events) if e.step > loss.step), None)
+            result.events.insert(len(result.events) if at is None else at, event)
         said = f"recording lost at {loss.time_s:.2f} s: {loss.error}"
         result.reason = f"{result.reason}; {said}" if result.reason else said
         result.recording_path = str(self.partial) if kept else None

@@ -46,11 +46,12 @@ class Tap(Protocol):
     """A consumer of the loop's output; must return quickly (hand work to its own thread).
 
     A tap may also define ``on_sample(row: tuple)``, called on the control thread with every
-    finished row (telemetry); it must cost microseconds.
+    finished row (telemetry); it must cost microseconds. ``on_block`` may return an event the
+    tap has to tell as it happens (a recorder that died); the loop logs it to every tap.
     """
 
     def on_start(self, run: RunInfo) -> None: ...
-    def on_block(self, rows: np.ndarray) -> None: ...
+    def on_block(self, rows: np.ndarray) -> Event | None: ...
     def on_event(self, event: Event) -> None: ...
     def close(self, result: RunResult) -> None: ...
 
@@ -63,6 +64,8 @@ class RunControl:
         self._estop = threading.Event()
         self._lock = threading.Lock()
         self._reference = None
+        #: set once the loop has taken its last sample and written 0 V (taps may still close)
+        self.loop_over = threading.Event()
         self.reason = ""
         self.samples_done = 0  #: written by the loop each sample (for status reports)
         self.time_s = 0.0  #: the last sample's time [s]
@@ -159,8 +162,16 @@ class BlockFeeder:
     the recorder's threads slow the loop down (measured: ~20 → ~40 µs per sample at times).
     """
 
-    def __init__(self, taps: Sequence[Tap], rows: np.ndarray, block: int, every_s: float = 1.0):
+    def __init__(
+        self,
+        taps: Sequence[Tap],
+        events: EventLog,
+        rows: np.ndarray,
+        block: int,
+        every_s: float = 1.0,
+    ) -> None:
         self._taps = taps
+        self._events = events
         self._rows = rows
         self._block = block
         self._every_s = every_s
@@ -181,7 +192,9 @@ class BlockFeeder:
         if done > self.sent:
             block = self._rows[self.sent : done]
             for tap in self._taps:
-                tap.on_block(block)
+                told = tap.on_block(block)
+                if told is not None:
+                    self._events.add(told)
             self.sent = done
 
 
@@ -222,7 +235,7 @@ class _Run:
         self.rows = np.empty((self.total, WIDTH))
         self.log = EventLog(taps)
         self.saturation = SaturationWatch(self.log)
-        self.feeder = BlockFeeder(taps, self.rows, block_samples(cfg))
+        self.feeder = BlockFeeder(taps, self.log, self.rows, block_samples(cfg))
         self.supervisor = Supervisor(cfg)
         self.status, self.reason = Status.COMPLETED, ""
         self.done = 0
@@ -259,7 +272,7 @@ class _Run:
             if new_reference is not None:
                 reference = new_reference
                 self.log.emit(
-                    k, control.time_s, EventKind.REFERENCE, f"reference changed to {reference!r}"
+                    k, control.time_s, EventKind.REFERENCE, f"reference changed to {reference}"
                 )
             start = perf()
             m = driver.read()
@@ -451,6 +464,7 @@ def run_experiment(
             if owns_driver:
                 driver.close()
         finally:
+            control.loop_over.set()
             result = run.finish(info)
     if progress is not None:
         progress(run.done, run.total)

@@ -158,7 +158,9 @@ def attached_start(
                     try:
                         stopped = ask(session, rig, Op.STOP, None, timeout_s)
                         assert isinstance(stopped, Stopped)
-                        return stopped.last_run
+                        if stopped.last_run is not None:
+                            return stopped.last_run
+                        # stopped, its recording still closing: status will tell the end
                     except CommandError:  # it ended on its own meanwhile: report that end
                         return status().last_run
         finally:

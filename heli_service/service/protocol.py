@@ -73,12 +73,20 @@ class Op(StrEnum):
 OPS: tuple[Op, ...] = tuple(Op)
 
 
+#: how long ``stop`` waits for the run to end before it answers without the outcome: a
+#: normal end takes ~0.2-0.3 s; a stalled recorder can hold the end for
+#: ``recording.close_timeout_s``, and an operator's stop must not wait for that [s]
+STOP_ANSWER_S = 0.8
+
+
 class ServiceState(StrEnum):
-    """What the service is doing: nothing, opening a run's plant and taps, or running it."""
+    """What the service is doing: nothing, opening a run's plant and taps, running it, or
+    closing its taps (the loop is over, 0 V written; the recording is being closed)."""
 
     IDLE = "idle"
     STARTING = "starting"
     RUNNING = "running"
+    STOPPING = "stopping"
 
 
 def schema() -> dict[str, Any]:
@@ -369,7 +377,9 @@ class Started:
 
 @dataclass(frozen=True)
 class Stopped:
-    """Reply to ``stop`` and ``estop``, once the run has ended: how it ended."""
+    """Reply to ``stop`` and ``estop``: how the run ended, when it ended (recording closed)
+    within :data:`STOP_ANSWER_S`; else ``last_run`` is None, the rig's state is ``stopping``
+    and ``status`` tells the outcome once the recording is closed."""
 
     run_id: str
     last_run: LastRun | None

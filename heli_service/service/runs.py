@@ -27,6 +27,7 @@ from heli_service.run.result import Event, RunInfo, new_run_info, run_stopped
 from heli_service.run.safety import check_reference, check_start, tighten_only
 from heli_service.run.schema import Status, Variant
 from heli_service.service.protocol import (
+    STOP_ANSWER_S,
     LastRun,
     ReferenceRequest,
     ReferenceSet,
@@ -53,6 +54,10 @@ WatchFactory = Callable[[str, RunControl], OperatorWatch]
 #: ``(recording path, config) → taps`` of one run (the recorder and the telemetry).
 TapsFactory = Callable[[Path, Config], Sequence[Tap]]
 
+#: how long ``stop`` waits for the loop to be over: a run still starting (its recorder process
+#: coming up, ≲ 2 s) starts, sees the stop and ends at its first sample [s]
+LOOP_STOP_S = 30.0
+
 
 @dataclass
 class CurrentRun:
@@ -68,6 +73,17 @@ class CurrentRun:
     @property
     def run_id(self) -> str:
         return self.info.run_id
+
+    def end(self) -> None:
+        """The slot is free: the loop is over (if it ever began), the run has ended."""
+        self.control.loop_over.set()
+        self.ended.set()
+
+    def wait_stopped(self, loop_s: float = LOOP_STOP_S, answer_s: float = STOP_ANSWER_S) -> None:
+        """Wait (at most ``loop_s``) for the loop to be over (0 V written; a run still starting
+        first finishes starting), then at most ``answer_s`` for the taps to close."""
+        if self.control.loop_over.wait(loop_s):
+            self.ended.wait(answer_s)
 
     @property
     def config(self) -> Config:
@@ -223,7 +239,7 @@ class RunManager:
         with self._lock:
             if self._state.current is run:
                 self._state.current = None
-        run.ended.set()
+        run.end()
 
     def _watch(self, operator: str | None, control: RunControl) -> OperatorWatch | None:
         if operator is None:
@@ -278,7 +294,7 @@ class RunManager:
             self._state.last = last
             self._state.current = None
         self._log(ended_line(last))
-        run.ended.set()
+        run.end()
 
     def _failed(self, run: CurrentRun, error: str, wall_s: float) -> LastRun:
         """The last run of a loop that raised; monitors hear of it from here."""
@@ -304,7 +320,7 @@ class RunManager:
                 run.control.estop("e-stop command")
             else:
                 run.control.stop("stop command")
-        run.ended.wait()  # outside the lock: the run's thread takes it to finish
+        run.wait_stopped()  # outside the lock: the run's thread takes it to finish
         with self._lock:
             last = self._state.last
         return Stopped(run.run_id, last if last and last.run_id == run.run_id else None, estop)
@@ -331,10 +347,15 @@ class RunManager:
         if run is None:
             return StatusReply(self.rig, ServiceState.IDLE, last)
         control = run.control
-        running = run.launched and control.samples_done > 0
+        if control.loop_over.is_set():
+            state = ServiceState.STOPPING
+        elif run.launched and control.samples_done > 0:
+            state = ServiceState.RUNNING
+        else:
+            state = ServiceState.STARTING
         return StatusReply(
             self.rig,
-            ServiceState.RUNNING if running else ServiceState.STARTING,
+            state,
             last,
             RunStatus(
                 run.run_id,

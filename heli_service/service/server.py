@@ -15,6 +15,7 @@ import threading
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import pydantic_core
 import zenoh
 
 from heli_service import config as config_mod
@@ -242,4 +243,7 @@ def reply_to(manager: RunManager, query: zenoh.Query, max_body_bytes: int) -> No
         except Exception as exc:  # a bug must not take the service down
             query.reply_err(error_body(f"internal error: {type(exc).__name__}: {exc}"))
             return
-        query.reply(key, json.dumps(reply.to_json()), encoding=zenoh.Encoding.APPLICATION_JSON)
+        # pydantic-core's encoder: a 64-move reference echoed back costs ~20 µs of the GIL
+        # where json.dumps takes ~0.2 ms (Infinity as json.dumps writes it)
+        body = pydantic_core.to_json(reply.to_json(), inf_nan_mode="constants")
+        query.reply(key, body, encoding=zenoh.Encoding.APPLICATION_JSON)
