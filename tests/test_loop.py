@@ -4,6 +4,8 @@ stop / e-stop / reference requests and driver faults, all as typed events."""
 from __future__ import annotations
 
 import itertools
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -256,3 +258,46 @@ def test_any_other_exception_ends_the_run_failed_at_zero_volts():
     assert fault.data["cause"] == "failed" and "in read" in fault.data["where"]
     assert result.events[-1].data["status"] == "failed"
     assert tap.closed is result
+
+
+def test_a_command_waits_for_the_real_time_loop_to_be_between_samples():
+    """Command work is slotted into the loop's sleep: at once when it fits before the next
+    deadline, after the loop's next sample when it does not, never longer than the timeout."""
+    control = RunControl()
+    control.wait_between_samples(1e-3)  # not a real-time run: at once
+
+    perf = time.perf_counter
+    period = 0.010
+    control.schedule = (perf() - 0.5 * period, period)  # sample 0 was due 5 ms ago ...
+    control.samples_done = 1  # ... and is done: 5 ms to sample 1
+    began = perf()
+    control.wait_between_samples(1e-3)
+    assert perf() - began < 0.004
+
+    control.schedule = (perf() - 0.95 * period, period)  # sample 1 due in 0.5 ms: too close
+    control.samples_done = 1
+    done_at = []
+
+    def take_sample_1():
+        time.sleep(0.003)
+        done_at.append(perf())
+        control.samples_done = 2
+
+    loop = threading.Thread(target=take_sample_1)
+    loop.start()
+    control.wait_between_samples(1e-3, timeout_s=1.0)
+    returned = perf()
+    loop.join()
+    assert done_at and returned >= done_at[0], "it waited for sample 1 to be taken"
+    assert returned - done_at[0] < 0.5, "and went on once it was"
+
+    control.schedule = (perf() - 0.99 * period, period)  # a loop that never takes sample 1
+    control.samples_done = 1
+    began = perf()
+    control.wait_between_samples(1e-3, timeout_s=0.05)
+    assert 0.05 <= perf() - began < 0.5
+
+    control.loop_over.set()  # the loop is over: nothing to wait for
+    began = perf()
+    control.wait_between_samples(1e-3, timeout_s=5.0)
+    assert perf() - began < 0.5

@@ -40,6 +40,8 @@ from heli_service.run.safety import Supervisor, check_start
 from heli_service.run.schema import COLUMN, WIDTH, EventKind, Status, sample_row
 
 REALTIME_SWITCH_INTERVAL_S = 100e-6
+#: a sample's work after its deadline (wake-up lateness + compute, p99 on a 2-vCPU VM) [s]
+SAMPLE_MARGIN_S = 200e-6
 
 
 class Tap(Protocol):
@@ -66,6 +68,8 @@ class RunControl:
         self._reference = None
         #: set once the loop has taken its last sample and written 0 V (taps may still close)
         self.loop_over = threading.Event()
+        #: a real-time loop's deadlines, ``start + k·period`` (perf_counter s, s), else None
+        self.schedule: tuple[float, float] | None = None
         self.reason = ""
         self.samples_done = 0  #: written by the loop each sample (for status reports)
         self.time_s = 0.0  #: the last sample's time [s]
@@ -86,6 +90,29 @@ class RunControl:
     @property
     def estopped(self) -> bool:
         return self._estop.is_set()
+
+    def wait_between_samples(self, work_s: float, timeout_s: float = 0.05) -> None:
+        """Block (another thread) until the loop has finished a sample and ``work_s`` [s] of
+        work would end before its next deadline; at once when the loop is not real-time.
+
+        A command thread calls this before work that holds the GIL (parsing a body, replying),
+        so that the work falls in the loop's sleep and not across its compute. Reads only what
+        the loop writes anyway: no cost per sample. Gives up after ``timeout_s`` (a loop that
+        runs behind has no such moment).
+        """
+        schedule = self.schedule
+        if schedule is None:
+            return
+        start, period = schedule
+        perf = time.perf_counter
+        give_up = perf() + timeout_s
+        while not self.loop_over.is_set():
+            now = perf()
+            next_deadline = start + self.samples_done * period
+            if next_deadline - now >= work_s or now >= give_up:
+                return
+            # the loop is in a sample, or about to take one: try again once it is done
+            time.sleep(max(next_deadline - now, 0.0) + SAMPLE_MARGIN_S)
 
     def set_reference(self, reference) -> None:
         """Switch the reference from the next sample on."""
@@ -260,6 +287,8 @@ class _Run:
         progress_every = max(1, min(500, total // 100 or 1))
         perf = time.perf_counter
         self.wall_start = prev_start = pacer.start
+        if realtime:
+            control.schedule = (pacer.start, period)
         t0: float | None = None
         for k in range(total):
             lateness = pacer.wait(k) if realtime else 0.0

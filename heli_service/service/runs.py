@@ -100,8 +100,8 @@ class RigState:
 
 
 #: a status reuses loop statistics this recent [s]: computing them (two percentiles over the
-#: last 65 536 samples) holds the GIL ~1 ms, a deadline miss of a 1 kHz loop that wakes then,
-#: and a burst of status queries must not cost one each (benchmarks/bench_bodies.py)
+#: last 8192 samples) holds the GIL ~0.6 ms, and a burst of status queries must not cost that
+#: each (benchmarks/bench_bodies.py)
 STATUS_STATS_AGE_S = 0.25
 
 
@@ -339,6 +339,14 @@ class RunManager:
             raise _refused(exc) from None
         run.control.set_reference(ref.build())
         return ReferenceSet(ref)
+
+    def wait_between_samples(self, work_s: float) -> None:
+        """Wait until ``work_s`` [s] of command work fits before the running loop's next
+        deadline (:meth:`RunControl.wait_between_samples`); at once when no loop runs."""
+        with self._lock:
+            run = self._state.current
+        if run is not None and run.launched:
+            run.control.wait_between_samples(work_s)
 
     def status(self) -> StatusReply:
         """The rig's state, its run if any, and how the last run ended."""

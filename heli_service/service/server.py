@@ -46,6 +46,9 @@ POLL_S = 0.005  # how often the command thread looks for queries
 #: wakes meanwhile waits at most one query's work (~0.1-0.3 ms), not the 5 ms switch interval
 #: a busy thread holds it for; a burst drains at ~700 queries/s (benchmarks/bench_bodies.py)
 COMMAND_GAP_S = 0.001
+#: a command's work on the GIL (parse, carry out, reply: ~0.1 ms; a status's statistics 0.6 ms
+#: every 0.25 s), done where it fits in the loop's sleep between two samples
+COMMAND_WORK_S = 0.4e-3
 OPERATOR_LOOKUP_S = 1.0  # how long a start waits to see its operator's liveliness token
 #: ops that wait for I/O (a plant's handshake, a run's end): answered on their own thread
 SLOW_OPS = (Op.START, Op.STOP, Op.ESTOP)
@@ -191,11 +194,13 @@ class Service:
                 query = commands.try_recv()
                 if query is not None:
                     busy = True
+                    manager.wait_between_samples(COMMAND_WORK_S)
                     self._command(manager, query)
                     self._shutdown.wait(COMMAND_GAP_S)
                 query = schemas.try_recv()
                 if query is not None:
                     busy = True
+                    manager.wait_between_samples(COMMAND_WORK_S)
                     with query:
                         query.reply(
                             schema_key(self.rig),

@@ -90,9 +90,10 @@ _RUST_LOCATION = re.compile(r"\s+at \S+\.rs:\d+\.?")
 
 # -- the loop tap -------------------------------------------------------------------------------
 class LatencyStats:
-    """A duration per sample [s] over the last samples; p50/p99/max on request, cheap to feed."""
+    """A duration per sample [s] over the last ``size`` samples (8 s at 1 kHz); p50/p99 on
+    request (~0.3 ms of the GIL for 8192: 65 536 took ~2 ms, two deadlines), max since the start."""
 
-    def __init__(self, size: int = 65_536) -> None:
+    def __init__(self, size: int = 8192) -> None:
         self._values = np.zeros(size)
         self._size = size
         self.count = 0
