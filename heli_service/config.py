@@ -318,6 +318,8 @@ class RecordingConfig(_Section):
     enabled: bool = True
     dir: str = "recordings"
     path: str | None = None  #: explicit file; default is a time-sorted name under ``dir``
+    #: a word for the default file name, ``<run id>-<label>.rrd`` (kept in the recorded config)
+    label: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,40}$")] | None = None
     #: rows per send; default: 1/5 s of samples in real time (live viewers); as fast as
     #: possible, whatever was done in each second of wall time
     block_samples: Annotated[int, Field(ge=1, le=100_000)] | None = None

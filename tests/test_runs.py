@@ -503,6 +503,8 @@ def test_a_hardware_run_is_built_within_the_rigs_ceilings():
         (b'{"seed": ' + b"9" * 5000 + b"}", "request body is not JSON (number out of range"),
         (b'{"overrides": ' + b'{"a": ' * 500 + b"1" + b"}" * 501, "nested too deeply"),
         (b'{"reference": {"kind": "hold", "pitch_offset": true}}', "'reference.pitch_offset'"),
+        (b'{"label": "../etc/x"}', "'label': string should match pattern"),
+        (b'{"label": ""}', "'label': string should match pattern"),
     ],
 )
 def test_numbers_in_a_start_are_strict_finite_and_bounded(rig, body, needle):
@@ -511,6 +513,16 @@ def test_numbers_in_a_start_are_strict_finite_and_bounded(rig, body, needle):
     message = str(refused.value)
     assert needle in message and "\n" not in message and len(message) < 200, message
     assert rig.taps == []
+
+
+def test_a_labelled_start_names_its_recording_and_keeps_the_label(rig):
+    """``label`` is a word in the recording's file name, and part of the run's config."""
+    run_id = start(rig.manager, duration_s=5.0, label="step-test_2")
+    status = rig.wait_running()
+    assert status.run is not None
+    assert Path(status.run.recording).name == f"{run_id}-step-test_2.rrd"
+    rig.manager.stop()
+    assert rig.taps[0].info.config.recording.label == "step-test_2"
 
 
 def test_a_burst_of_status_computes_the_loop_statistics_once(tmp_path):

@@ -69,7 +69,7 @@ def execute(
         if record is None:
             folder = Path(cfg.recording.dir)
             folder.mkdir(parents=True, exist_ok=True)
-            record = folder / f"{info.run_id}.rrd"
+            record = folder / info.recording_name
         taps.append(
             Recorder(
                 record,

@@ -66,6 +66,12 @@ class RunInfo:
         """The sample period [s]."""
         return 1.0 / self.config.run.rate_hz
 
+    @property
+    def recording_name(self) -> str:
+        """The recording's default file name: ``<run id>.rrd``, or ``<run id>-<label>.rrd``."""
+        label = self.config.recording.label
+        return f"{self.run_id}-{label}.rrd" if label else f"{self.run_id}.rrd"
+
     def to_json(self) -> dict[str, Any]:
         """Identity and provenance as plain data (the full config as its JSON text)."""
         return {

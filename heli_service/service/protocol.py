@@ -174,6 +174,8 @@ class StartRequest(_Request):
     #: :data:`~heli_service.run.safety.MAX_RATE_RAD_S`, checked with the run's config
     x0: tuple[Finite, Finite, Finite, Finite] | None = None
     seed: Annotated[int, Field(ge=0, lt=MAX_SEED)] | None = None
+    #: a word for the recording's name, ``<run id>-<label>.rrd`` (letters, digits, ``_.-``)
+    label: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,40}$")] | None = None
     overrides: dict[str, Any] = {}  #: dotted config keys (``controller.k1``), see REMOTE_KEYS
     #: run only while the liveliness token ``heli/<rig>/alive/operator/<operator>`` lives:
     #: when it goes (the operator's client closed, crashed or lost its link) the run e-stops

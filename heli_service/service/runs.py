@@ -137,6 +137,8 @@ def start_overrides(request: StartRequest, base: Config) -> dict[str, Any]:
         overrides["run.x0"] = list(request.x0)
     if request.seed is not None:
         overrides["run.seed"] = request.seed
+    if request.label is not None:
+        overrides["recording.label"] = request.label
     if request.reference is not None:
         overrides["reference"] = request.reference.model_dump()
     return overrides
@@ -230,7 +232,7 @@ class RunManager:
                 raise RequestError(f"a run is in progress ({state.current.run_id}); stop it first")
             if state.closing:
                 raise RequestError("the service is shutting down")
-            run = CurrentRun(info, RunControl(), self.recordings / f"{info.run_id}.rrd", operator)
+            run = CurrentRun(info, RunControl(), self.recordings / info.recording_name, operator)
             state.current = run
         return run
 
