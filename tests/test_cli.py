@@ -154,7 +154,19 @@ def test_sigterm_stops_cleanly_with_a_complete_recording(tmp_path, cli_env):
         stderr=subprocess.PIPE,
         text=True,
     )
-    time.sleep(3.0)
+    # SIGTERM once the run is under way: its recording has grown by flushed samples (a second
+    # of run is ~0.4 MB) past what it holds from the start (properties, the blueprint); a fixed
+    # sleep fell in the start-up on a loaded machine
+    partial = target.with_name(target.name + ".partial")
+    deadline = time.monotonic() + 60
+    first = None
+    while time.monotonic() < deadline and proc.poll() is None:
+        size = partial.stat().st_size if partial.exists() else 0
+        if size and first is None:
+            first = size
+        if first is not None and size > first + 400_000:
+            break
+        time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err
