@@ -25,6 +25,7 @@ from drivers.calibration import (
 from drivers.quanser import QuanserCard
 from drivers.sim import Realism, VelocitySource
 from heli_service.core.controller import ControllerParams, FunnelPolicy
+from heli_service.core.metrics import DEFAULT_SETTLING_BAND_RAD
 from heli_service.core.model import HeliParams
 from heli_service.core.reference import Hold, Reference, Sine, Steps
 from heli_service.errors import ConfigError
@@ -350,6 +351,8 @@ class RunConfig(_Section):
     #: scheduling. It helps when the machine has more runnable threads than cores (README)
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = DEFAULT_REALTIME_PRIORITY
     settle_s: NonNegative = 2.0  #: metrics are also reported from this time on
+    #: the band of the ``settling_time_s`` metric: |e| ≤ this from then on [rad]
+    settling_band_rad: Positive = DEFAULT_SETTLING_BAND_RAD
 
     @model_validator(mode="after")
     def _at_least_one_sample(self) -> RunConfig:

@@ -89,6 +89,10 @@ class ControlOutput(NamedTuple):
     e_yaw: float
     bound_pitch: float  #: funnel half-width I(ω) [rad] (∞ at a funnel start)
     bound_yaw: float
+    omega_pitch: float  #: ω = 1/φ of the funnel in force, in (k_m, 1]: finite where I is ∞
+    omega_yaw: float
+    funnel_clock_pitch: float  #: time since the funnel in force started [s] (0 at a re-anchor)
+    funnel_clock_yaw: float
     psi_pitch: float  #: Ψ (|Ψ| < 1 inside the funnel)
     psi_yaw: float
     weight_norm: float  #: ‖Ŵ‖_F after this sample's update
@@ -303,6 +307,10 @@ class AdaptiveController:
             e_y,
             bound_p,
             bound_y,
+            ppc.omega_from_bound(bound_p, p.vartheta),
+            ppc.omega_from_bound(bound_y, p.vartheta),
+            t - self.funnel_start_s[0],  # after _surface: a re-anchor at t reads 0
+            t - self.funnel_start_s[1],
             psi_p,
             psi_y,
             weight_norm,

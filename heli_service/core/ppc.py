@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
+
 
 def scale(t: float, k_m: float, decay: float) -> tuple[float, float]:
     """Scaling function φ(t) = 1/((1−k_m)e^(−λt) + k_m) and its derivative φ̇ [1/s].
@@ -73,3 +75,30 @@ def transform(e: float, phi: float, phi_dot: float, vartheta: float) -> Transfor
         rho1=common * phi * vartheta / (r2 * r),
         rho2=common * phi_dot * xi,
     )
+
+
+def omega_from_bound(bound_rad: float, vartheta: float) -> float:
+    """ω from the half-width I = √ϑ ω/√(1 − ω²): ω = I/√(ϑ + I²), in (0, 1]; 1 at I = ∞.
+
+    The inverse of :func:`bound_from_omega`: finite where the bound is not, so a recording can
+    tell an infinite bound (ω = 1, a funnel start) from a missing sample.
+    """
+    if bound_rad == math.inf:
+        return 1.0
+    return bound_rad / math.sqrt(vartheta + bound_rad * bound_rad)
+
+
+def original_bound(
+    time_s: np.ndarray, k_m: float, decay: float, vartheta: float
+) -> np.ndarray:
+    """I(ω(t)) [rad] of the run's original funnel, clock from t = 0, for every sample time
+    ``time_s`` [s]: the funnel a claim is judged against, which no re-anchor moves (∞ at t = 0).
+
+    Closed form, vectorised: ω(t) = (1 − k_m) e^(−λt) + k_m, I = √ϑ ω/√(1 − ω²).
+    """
+    t = np.asarray(time_s, dtype=float)
+    omega = (1.0 - k_m) * np.exp(-decay * t) + k_m
+    gap = 1.0 - omega * omega
+    with np.errstate(divide="ignore", invalid="ignore"):
+        half_width = math.sqrt(vartheta) * omega / np.sqrt(gap)
+    return np.where(gap > 0.0, half_width, np.inf)

@@ -108,6 +108,21 @@ ENTITY_TABLE: tuple[Entity, ...] = (
         "Ψ (|Ψ| < 1 inside the funnel)",
         (-1.05, 1.05),
     ),
+    Entity(  # extends DESIGN §6: ω beside the bound, finite where I(ω) is ∞ (a funnel start)
+        "funnel/omega",
+        ("omega_pitch", "omega_yaw"),
+        ("ω_p", "ω_y"),
+        (PITCH_COLOR, YAW_COLOR),
+        "funnel ω(t) in force (1: a funnel start, I = ∞)",
+        (0.0, 1.05),
+    ),
+    Entity(  # extends DESIGN §6: where the funnel in force restarted (a re-anchor resets it)
+        "funnel/clock",
+        ("funnel_clock_pitch", "funnel_clock_yaw"),
+        ("clock_p", "clock_y"),
+        (PITCH_COLOR, YAW_COLOR),
+        "funnel clock [s] (time since the funnel in force started)",
+    ),
     Entity(  # extends DESIGN §6: the rates the controller saw
         "state/rates",
         ("pitch_rate", "yaw_rate"),

@@ -20,6 +20,7 @@ import numpy as np
 
 from heli_service import config as config_mod
 from heli_service.config import Config
+from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import (
     COMPARISON_LABELS,
@@ -63,7 +64,7 @@ class RecordedRun:
     def metrics(self) -> dict[str, dict[str, float]]:
         """Per-axis metrics: the loop's own, or computed from the samples and events."""
         if self.loop_metrics is None:
-            self.loop_metrics = metrics_of(self.samples, self.events, self.config.run.settle_s)
+            self.loop_metrics = metrics_of(self.samples, self.events, self.config)
         return self.loop_metrics
 
     def column(self, name: str) -> np.ndarray:
@@ -226,11 +227,24 @@ def _assemble(per_entity: dict) -> np.ndarray:
         index, values, time_s = index[ok], values[ok], time_s[ok]
         rows[index, COLUMN["time_s"]] = time_s
         columns = ENTITIES[name].columns
-        if ENTITIES[name].funnel:  # e, +I, −I: NaN bound means ∞ (funnel start)
-            rows[index, COLUMN[columns[0]]] = values[:, 0]
-            rows[index, COLUMN[columns[1]]] = np.where(np.isnan(values[:, 1]), np.inf, values[:, 1])
-        else:
-            for j, column in enumerate(columns):
-                rows[index, COLUMN[column]] = values[:, j]
+        for j, column in enumerate(columns):  # a funnel entity's series are e, +I, −I
+            rows[index, COLUMN[column]] = values[:, j]
+    _infinite_bounds(rows)
     complete = ~np.isnan(rows[:, COLUMN["time_s"]])
     return rows[complete]
+
+
+def _infinite_bounds(rows: np.ndarray) -> None:
+    """Turn the NaN gaps of the bounds back into ∞ where they are a funnel start (in place).
+
+    The writer logs ∞ as a NaN gap; ω beside it tells the two apart: ω = 1 is a funnel start
+    (I = ∞), a NaN bound with ω < 1 or without ω stays missing. A recording from before ω was
+    recorded (no ω anywhere) reads every NaN bound as ∞, as it was written.
+    """
+    for axis in AXES:
+        bound = rows[:, COLUMN[f"bound_{axis}"]]
+        omega = rows[:, COLUMN[f"omega_{axis}"]]
+        gap = np.isnan(bound)
+        if not np.all(np.isnan(omega)):
+            gap &= omega >= 1.0
+        bound[gap] = np.inf

@@ -372,7 +372,7 @@ class _Run:
             self.reason,
             wall_s,
             self.misses,
-            metrics_of(samples, events, self.cfg.run.settle_s),
+            metrics_of(samples, events, self.cfg),
             driver_stats=driver_stats,
         )
         for tap in self.taps:

@@ -17,8 +17,9 @@ import numpy as np
 
 from heli_service import __version__
 from heli_service.config import Config
-from heli_service.core.metrics import run_metrics
+from heli_service.core.metrics import METRIC_UNITS, Outcome, run_metrics, tracking_outcome
 from heli_service.core.model import AXES
+from heli_service.core.ppc import original_bound
 from heli_service.run.schema import COLUMN, EventKind, Status, Variant
 
 Scalar = str | int | float | bool
@@ -133,9 +134,16 @@ class RunResult:
                 "plant": self.info.plant_kind,
                 "lateness": self.lateness(),
                 "driver": self.driver_stats,
+                "outcome": str(self.outcome),
                 "metrics": self.metrics,
+                "units": METRIC_UNITS,
             }
         )
+
+    @property
+    def outcome(self) -> Outcome:
+        """What the run achieved (tracked, degraded, lost, infeasible): :func:`run_outcome`."""
+        return run_outcome(self.metrics, self.status)
 
 
 def run_stopped(
@@ -175,22 +183,51 @@ def funnel_counts(events: Iterable[Event]) -> tuple[int, int]:
 
 
 def metrics_of(
-    samples: np.ndarray, events: Iterable[Event], settle_s: float
+    samples: np.ndarray, events: Iterable[Event], cfg: Config
 ) -> dict[str, dict[str, float]]:
-    """The metrics of a sample table and its events (live runs and read-back runs alike)."""
+    """The metrics of a sample table and its events under the run's config ``cfg`` (live
+    runs and read-back runs alike): the original funnel from the controller's k_m, λ, ϑ, the
+    settling window and band and the period from ``cfg.run``."""
 
     def pair(name: str) -> np.ndarray:
         return samples[:, [COLUMN[f"{name}_pitch"], COLUMN[f"{name}_yaw"]]]
 
+    time_s = samples[:, COLUMN["time_s"]]
+    law = cfg.controller
     return run_metrics(
-        samples[:, COLUMN["time_s"]],
+        time_s,
         pair("e"),
         pair("bound"),
         pair("v"),
         pair("u"),
         funnel_counts(events),
-        settle_s,
+        cfg.run.settle_s,
+        original_bounds=original_bound(time_s, law.k_m, law.decay, law.vartheta),
+        psi=pair("psi"),
+        period_s=1.0 / cfg.run.rate_hz,
+        settling_band_rad=cfg.run.settling_band_rad,
+        law_uses_psi=cfg.run.global_ppc,
     )
+
+
+#: How a run ended that loses it whatever its samples say: a safety trip, a driver fault, a
+#: loop that raised.
+LOST_STATUSES = frozenset({Status.TRIPPED, Status.FAULT, Status.FAILED})
+
+
+def run_outcome(metrics: Mapping[str, Mapping[str, float]], status: str | None) -> Outcome:
+    """The outcome of a run (DESIGN §9) from its metrics and how it ended (``status``, a
+    :class:`Status` value; None: unknown, the samples alone decide).
+
+    A status named ``infeasible`` (conventional PPC refusing x0, when :class:`Status` has it)
+    is :attr:`Outcome.INFEASIBLE`; a safety trip, a fault or a failure is ``lost``; otherwise
+    :func:`~heli_service.core.metrics.tracking_outcome` of the samples.
+    """
+    if status is not None and str(status) == Outcome.INFEASIBLE:  # the hook for that status
+        return Outcome.INFEASIBLE
+    if status is not None and str(status) in LOST_STATUSES:
+        return Outcome.LOST
+    return tracking_outcome(metrics)
 
 
 def json_safe(value: Any) -> Any:
