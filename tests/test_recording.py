@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -10,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import rerun.blueprint as rrb
-from conftest import blueprint_views
+from conftest import blueprint_views, heli
 from rerun.chunk import RrdReader
 
 from dashboards import single_run
@@ -172,3 +174,164 @@ run_experiment(cfg, taps=[rec], progress=progress)
     assert partial.exists() and not target.exists()
     run = read_run(partial)
     assert 1000 <= len(run.samples) <= 1500  # at most ~0.2 s + one block lost
+
+
+# -- the hard case of issue 11: honest metrics, and where the funnel moved -------------------
+HARD_CASE = {
+    "run.x0": [0.8, 2.0, 0.0, 0.0],
+    "plant.scale.m": 1.15,
+    "plant.scale.Kpp": 0.85,
+    "plant.scale.Kyy": 0.85,
+    "run.duration_s": 6.0,
+}
+
+
+@pytest.fixture(scope="module")
+def hard_case(tmp_path_factory):
+    """The global-PPC run of the hard case written by ``heli run --record``, its JSON, the
+    recording read back, and the same run made in this process."""
+    folder = tmp_path_factory.mktemp("hard")
+    path = folder / "hard.rrd"
+    sets = [
+        arg
+        for key, value in HARD_CASE.items()
+        if key != "run.x0"
+        for arg in ("--set", f"{key}={value}")
+    ]
+    done = heli(
+        "run", "--x0", "0.8,2,0,0", *sets, "--record", str(path), "--json", cwd=folder, env=_env()
+    )
+    assert done.returncode == 0, done.stderr
+    live = run_experiment(config.load(overrides=HARD_CASE))
+    return json.loads(done.stdout), read_run(path), live, path
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env["COLUMNS"] = "120"
+    return env
+
+
+def test_hard_case_breaches_the_original_funnel_that_re_anchoring_hid(hard_case):
+    document, run, _, _ = hard_case
+    yaw = document["metrics"]["yaw"]
+    assert yaw["violations"] >= 1 and yaw["time_in_bound"] < 1.0
+    assert yaw["violations_active"] == 0 and yaw["time_in_bound_active"] == 1.0
+    assert yaw["funnel_events"] >= 1
+    # the same judgement from the recording read back (the config's k_m, λ, ϑ reach it)
+    assert run.metrics["yaw"]["violations"] == yaw["violations"]
+    assert run.metrics["yaw"]["time_in_bound"] == pytest.approx(yaw["time_in_bound"])
+    assert document["outcome"] == str(run.outcome) == "tracked"
+    assert document["units"]["energy"] == "V²·s" and document["units"]["iae"] == "rad·s"
+
+
+def test_new_signals_round_trip_through_heli_run_record(hard_case):
+    _, run, live, _ = hard_case
+    for name in ("omega_pitch", "omega_yaw", "funnel_clock_pitch", "funnel_clock_yaw"):
+        np.testing.assert_array_equal(run.column(name), live.column(name), err_msg=name)
+    for name in ("bound_pitch", "bound_yaw"):  # ∞ comes back ∞, beside ω = 1
+        np.testing.assert_array_equal(run.column(name), live.column(name), err_msg=name)
+    k_m = run.config.controller.k_m
+    for axis in ("pitch", "yaw"):
+        omega = run.column(f"omega_{axis}")
+        assert np.all(np.isfinite(omega)) and np.all((omega > k_m) & (omega <= 1.0))
+        unbounded = np.isinf(run.column(f"bound_{axis}"))
+        np.testing.assert_array_equal(unbounded, omega == 1.0)
+
+
+def test_the_funnel_clock_restarts_at_each_re_anchor_event(hard_case):
+    _, run, _, _ = hard_case
+    law = run.config.controller
+    t = run.column("time_s")
+    reanchors = {"pitch": [], "yaw": []}
+    for event in run.events:
+        if event.kind is EventKind.FUNNEL and str(event.data["action"]).startswith("reanchor"):
+            reanchors[str(event.data["axis"])].append(event.step)
+    assert reanchors["yaw"], "the hard case re-anchors yaw"
+    for axis, steps in reanchors.items():
+        clock = run.column(f"funnel_clock_{axis}")
+        # recompute the clock from the events alone: time since the last re-anchor (or 0)
+        start = 0.0
+        expected = np.empty_like(t)
+        for k in range(len(t)):
+            if k in steps:
+                start = t[k]
+            expected[k] = t[k] - start
+        np.testing.assert_allclose(clock, expected, atol=1e-9)
+        # and ω of the funnel in force from that clock, by the closed form of DESIGN §2
+        omega = (1 - law.k_m) * np.exp(-law.decay * expected) + law.k_m
+        # (times come back as integer ns: a clock off by 1e-9 s moves ω by < λ·1e-9)
+        np.testing.assert_allclose(run.column(f"omega_{axis}"), omega, rtol=0, atol=1e-8)
+
+
+def test_each_new_metric_against_a_recomputation_from_the_recorded_samples(hard_case):
+    """Plain loops over the samples read back from the .rrd, against the product's metrics."""
+    _, run, _, _ = hard_case
+    cfg = run.config
+    law, settle, band = cfg.controller, cfg.run.settle_s, cfg.run.settling_band_rad
+    ts = 1.0 / cfg.run.rate_hz
+    t = run.column("time_s")
+    n = len(t)
+    for axis in ("pitch", "yaw"):
+        e, bound = run.column(f"e_{axis}"), run.column(f"bound_{axis}")
+        v, u, psi = run.column(f"v_{axis}"), run.column(f"u_{axis}"), run.column(f"psi_{axis}")
+        inside_orig = inside_active = episodes_orig = episodes_active = 0
+        was_out_orig = was_out_active = False
+        energy = max_v = max_u = max_psi = 0.0
+        ise_settled = itae_settled = 0.0
+        last_outside = -1
+        for k in range(n):
+            omega = (1 - law.k_m) * math.exp(-law.decay * t[k]) + law.k_m
+            original = (
+                math.inf
+                if omega >= 1
+                else math.sqrt(law.vartheta) * omega / math.sqrt(1 - omega**2)
+            )
+            out_orig, out_active = not abs(e[k]) < original, not abs(e[k]) < bound[k]
+            inside_orig += not out_orig
+            inside_active += not out_active
+            episodes_orig += out_orig and not was_out_orig
+            episodes_active += out_active and not was_out_active
+            was_out_orig, was_out_active = out_orig, out_active
+            held = (t[k + 1] - t[k]) if k + 1 < n else ts
+            energy += u[k] ** 2 * held
+            max_v, max_u, max_psi = (
+                max(max_v, abs(v[k])),
+                max(max_u, abs(u[k])),
+                max(max_psi, abs(psi[k])),
+            )
+            if abs(e[k]) > band:
+                last_outside = k
+            if k > 0 and t[k - 1] >= settle:
+                dt = t[k] - t[k - 1]
+                ise_settled += 0.5 * (e[k - 1] ** 2 + e[k] ** 2) * dt
+                itae_settled += 0.5 * (t[k - 1] * abs(e[k - 1]) + t[k] * abs(e[k])) * dt
+        side = math.copysign(1.0, e[0])
+        cross = next(k for k in range(n) if side * e[k] <= 0)
+        overshoot = max(0.0, max(-side * e[k] for k in range(cross, n)))
+        final = max(abs(e[k]) for k in range(n) if t[k] >= max(settle, t[-1] - 5.0))
+        m = run.metrics[axis]
+        assert m["time_in_bound"] == pytest.approx(inside_orig / n)
+        assert m["violations"] == episodes_orig
+        assert m["time_in_bound_active"] == pytest.approx(inside_active / n)
+        assert m["violations_active"] == episodes_active
+        assert m["energy"] == pytest.approx(energy, rel=1e-12)
+        assert m["max_abs_v"] == max_v and m["max_abs_u"] == max_u
+        assert m["max_abs_psi"] == max_psi
+        assert m["settling_time_s"] == pytest.approx(t[last_outside + 1])
+        assert m["overshoot"] == pytest.approx(overshoot)
+        assert m["ise_settled"] == pytest.approx(ise_settled, rel=1e-9)
+        assert m["itae_settled"] == pytest.approx(itae_settled, rel=1e-9)
+        assert m["max_abs_e_final"] == final
+    assert run.metrics["yaw"]["violations"] >= 1  # the loops above saw the breach too
+
+
+def test_report_json_of_the_recording_carries_units_and_outcome(hard_case):
+    _, _, _, path = hard_case
+    done = heli("report", str(path), "--json", cwd=path.parent, env=_env())
+    assert done.returncode == 0, done.stderr
+    document = json.loads(done.stdout)
+    assert document["outcome"] == {"ppc": "tracked"}
+    assert set(document["units"]) == set(document["runs"]["ppc"]["yaw"])
+    table = heli("report", str(path), cwd=path.parent, env=_env())
+    assert "outcome tracked" in table.stdout and "V²·s" in table.stdout

@@ -19,7 +19,7 @@ from rich.console import Console
 from rich.table import Table
 
 from heli_service import config as config_mod
-from heli_service.core.metrics import METRIC_NAMES
+from heli_service.core.metrics import METRIC_NAMES, METRIC_UNITS
 from heli_service.errors import ConfigError
 from heli_service.run.schema import PlantKind
 
@@ -95,13 +95,14 @@ def fmt(value: float | None) -> str:
 
 
 def metrics_table(metrics: dict[str, dict[str, float]], title: str) -> Table:
-    """Rows = metrics, columns = axes."""
+    """Rows = metrics (with their units), columns = axes."""
     table = Table(title=title, title_justify="left")
     table.add_column("metric")
+    table.add_column("unit")
     for axis in metrics:
         table.add_column(axis, justify="right")
     for name in METRIC_NAMES:
-        table.add_row(name, *(fmt(metrics[axis][name]) for axis in metrics))
+        table.add_row(name, METRIC_UNITS[name], *(fmt(metrics[axis][name]) for axis in metrics))
     return table
 
 

@@ -173,7 +173,8 @@ def print_result(result: RunResult, as_json: bool) -> None:
     if as_json:
         out.print_json(json.dumps(result.to_json()))
         return
-    out.print(metrics_table(result.metrics, f"run {result.info.run_id} — {result.status}"))
+    title = f"run {result.info.run_id} — {result.status}; outcome {result.outcome}"
+    out.print(metrics_table(result.metrics, title))
     speed = len(result.samples) / result.wall_s if result.wall_s > 0 else float("inf")
     out.print(
         f"{len(result.samples)} samples in {result.wall_s:.2f} s ({speed:,.0f} samples/s), "

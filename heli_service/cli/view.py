@@ -33,7 +33,7 @@ from heli_service.cli.common import (
     out,
 )
 from heli_service.cli.run import execute, finish
-from heli_service.core.metrics import METRIC_NAMES
+from heli_service.core.metrics import METRIC_NAMES, METRIC_UNITS
 from heli_service.errors import ConfigError
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, open_native, serve_web
 from heli_service.run.schema import Status
@@ -102,6 +102,7 @@ def comparison_table(document: dict[str, Any]) -> Table:
     table = Table(title=f"comparison: {' vs '.join(labels)}", title_justify="left")
     table.add_column("axis")
     table.add_column("metric")
+    table.add_column("unit")
     for label in labels:
         table.add_column(label, justify="right")
     for label in labels[1:]:
@@ -110,9 +111,14 @@ def comparison_table(document: dict[str, Any]) -> Table:
         for name in METRIC_NAMES:
             values = [fmt(runs[label][axis][name]) for label in labels]
             ratios = [fmt(document["ratios"][label][axis][name]) for label in labels[1:]]
-            table.add_row(axis, name, *values, *ratios)
+            table.add_row(axis, name, METRIC_UNITS[name], *values, *ratios)
         table.add_section()
     return table
+
+
+def outcomes_line(document: dict[str, Any]) -> str:
+    """``outcome: ppc tracked, no_ppc degraded`` (DESIGN §9)."""
+    return "outcome: " + ", ".join(f"{label} {said}" for label, said in document["outcome"].items())
 
 
 def compare(
@@ -160,6 +166,7 @@ def compare(
         out.print_json(json.dumps({**document, **outputs.paths()}))
         return
     out.print(comparison_table(document))
+    out.print(outcomes_line(document))
     for name, path in outputs.paths().items():
         out.print(f"{name}: {path}")
 
@@ -259,7 +266,8 @@ def report(
         return
     for run in runs:
         said = outcome(run.result)
-        out.print(metrics_table(run.metrics, f"{recording.name}: {run.label} — {said}"))
+        title = f"{recording.name}: {run.label} — {said}; outcome {run.outcome}"
+        out.print(metrics_table(run.metrics, title))
         if not run.result:
             out.print(
                 f"{run.label}: the run did not end in this recording: {len(run.samples)} samples, "

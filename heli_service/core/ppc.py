@@ -88,9 +88,7 @@ def omega_from_bound(bound_rad: float, vartheta: float) -> float:
     return bound_rad / math.sqrt(vartheta + bound_rad * bound_rad)
 
 
-def original_bound(
-    time_s: np.ndarray, k_m: float, decay: float, vartheta: float
-) -> np.ndarray:
+def original_bound(time_s: np.ndarray, k_m: float, decay: float, vartheta: float) -> np.ndarray:
     """I(ω(t)) [rad] of the run's original funnel, clock from t = 0, for every sample time
     ``time_s`` [s]: the funnel a claim is judged against, which no re-anchor moves (∞ at t = 0).
 

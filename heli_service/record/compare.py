@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from heli_service.config import Config
-from heli_service.core.metrics import METRIC_NAMES
+from heli_service.core.metrics import METRIC_NAMES, METRIC_UNITS
 from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import (
@@ -184,7 +184,8 @@ def _send_run(rec, run: RecordedRun, index: int) -> None:
 
 
 def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
-    """``{"runs": {label: {"pitch": {...}, "yaw": {...}}}, "ratios": ...}`` (ratios to the first)."""
+    """``{"runs": {label: {"pitch": {...}, "yaw": {...}}}, "outcome": {label: …}, "units":
+    {metric: unit}, "ratios": ...}`` (ratios to the first)."""
     first = runs[0]
     ratios = {
         run.label: {
@@ -199,6 +200,8 @@ def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
     return json_safe(
         {
             "runs": {run.label: run.metrics for run in runs},
+            "outcome": {run.label: str(run.outcome) for run in runs},
+            "units": METRIC_UNITS,
             "ratios_to": first.label,
             "ratios": ratios,
         }

@@ -20,6 +20,7 @@ import numpy as np
 
 from heli_service import config as config_mod
 from heli_service.config import Config
+from heli_service.core.metrics import Outcome
 from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import (
@@ -39,7 +40,7 @@ from heli_service.record.contract import (
     run_root,
 )
 from heli_service.record.writer import whole_length
-from heli_service.run.result import Event, metrics_of
+from heli_service.run.result import Event, metrics_of, run_outcome
 from heli_service.run.schema import COLUMN, WIDTH, EventKind
 
 SCALARS = "Scalars:scalars"
@@ -66,6 +67,11 @@ class RecordedRun:
         if self.loop_metrics is None:
             self.loop_metrics = metrics_of(self.samples, self.events, self.config)
         return self.loop_metrics
+
+    @property
+    def outcome(self) -> Outcome:
+        """What the run achieved, from its metrics and its recorded status (none: unfinished)."""
+        return run_outcome(self.metrics, self.result.get("status"))
 
     def column(self, name: str) -> np.ndarray:
         """One signal by name (see :mod:`heli_service.run.schema`)."""

@@ -184,9 +184,10 @@ class StartRequest(_Request):
 
 #: What a remote start's ``overrides`` may set on any plant (a key, or every key under a
 #: ``prefix.``): the controller's gains, adaptation, network and funnel (research; each
-#: validated like the config file) and when metrics start. ``controller.u_max`` and the
+#: validated like the config file) and how metrics are taken (when they start, the settling
+#: band). ``controller.u_max`` and the
 #: limits of :data:`~heli_service.run.safety.TIGHTEN_ONLY_KEYS` may only be tightened.
-REMOTE_KEYS: tuple[str, ...] = ("controller.", "run.settle_s")
+REMOTE_KEYS: tuple[str, ...] = ("controller.", "run.settle_s", "run.settling_band_rad")
 #: ... and on the simulator only: the simulated plant (on hardware the plant is the rig).
 REMOTE_SIM_KEYS: tuple[str, ...] = (
     "plant.params.",
