@@ -65,11 +65,18 @@ def _independent_metrics(
     out = {}
     t, v = table("control/v")
     _, u = table("control/u")
+    # the paper's defaults: k_m = 0.03, λ = 1.5, ϑ = 2 rad², 1 kHz
+    k_m, decay, vartheta, ts = 0.03, 1.5, 2.0, 1e-3
     for i, axis in enumerate(("pitch", "yaw")):
         te, err = table(f"error/{axis}")
         e, upper = err[:, 0], np.nan_to_num(err[:, 1], nan=np.inf)
         late = te >= settle_s
-        outside = np.abs(e) >= upper
+        outside_active = np.abs(e) >= upper
+        omega = (1 - k_m) * np.exp(-decay * te) + k_m
+        with np.errstate(divide="ignore"):
+            original = np.sqrt(vartheta) * omega / np.sqrt(1 - omega**2)
+        outside = np.abs(e) >= original
+        held = np.diff(t, append=t[-1] + ts)  # U_k is held until the next sample
         out[axis] = {
             "iae": np.trapezoid(np.abs(e), te),
             "ise": np.trapezoid(e**2, te),
@@ -79,7 +86,9 @@ def _independent_metrics(
             "max_abs_e_settled": np.abs(e[late]).max(),
             "time_in_bound": 1.0 - outside.mean(),
             "violations": int(np.sum(np.diff(np.r_[0, outside.astype(int)]) == 1)),
-            "energy": np.trapezoid(u[:, i] ** 2, t),
+            "time_in_bound_active": 1.0 - outside_active.mean(),
+            "violations_active": int(np.sum(np.diff(np.r_[0, outside_active.astype(int)]) == 1)),
+            "energy": np.sum(u[:, i] ** 2 * held),
             "saturated_fraction": np.mean(u[:, i] != v[:, i]),
         }
     return out
@@ -101,6 +110,9 @@ def test_direct_comparison_writes_recording_figure_and_table(direct):
         "saturated_fraction",
     } <= set(metrics["runs"]["ppc"]["pitch"])
     assert "no_ppc/ppc" in stdout and "saturated_fraction" in stdout
+    assert metrics["outcome"] == {"ppc": "tracked", "no_ppc": "tracked"}
+    assert set(metrics["units"]) == set(metrics["runs"]["ppc"]["pitch"])
+    assert "outcome: ppc tracked, no_ppc tracked" in stdout and "V²·s" in stdout
     png = (folder / "c.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 50_000
     verify = subprocess.run(
