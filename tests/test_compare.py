@@ -237,21 +237,38 @@ def test_bad_recordings_are_refused(kind, needle, good_run, tmp_path, cli_env):
     assert_one_line_error(done, needle)
 
 
-def test_events_survive_a_comparison_of_recordings(good_run, tmp_path, cli_env):
-    """Kinds, steps, messages and data of every event come back from the comparison recording."""
+@pytest.fixture(scope="module")
+def other_run(tmp_path_factory):
+    """A second run on the good run's conditions: the ablation."""
+    import os
+
+    folder = tmp_path_factory.mktemp("other")
     done = heli(
-        "compare", str(good_run), str(good_run), "--record", "gg.rrd", cwd=tmp_path, env=cli_env
+        "run",
+        "--no-ppc",
+        "--duration",
+        "2",
+        "--record",
+        "other.rrd",
+        cwd=folder,
+        env=dict(os.environ),
     )
     assert done.returncode == 0, done.stderr
-    original = read_run(good_run).events
-    assert {e.kind for e in original} >= {
-        EventKind.RUN_STARTED,
-        EventKind.SATURATION,
-        EventKind.RUN_STOPPED,
-    }
+    return folder / "other.rrd"
+
+
+def test_events_survive_a_comparison_of_recordings(good_run, other_run, tmp_path, cli_env):
+    """Kinds, steps, messages and data of every event come back from the comparison recording."""
+    done = heli(
+        "compare", str(good_run), str(other_run), "--record", "gg.rrd", cwd=tmp_path, env=cli_env
+    )
+    assert done.returncode == 0, done.stderr
+    assert "warning" not in done.stderr  # same conditions: nothing to warn about
     runs = read_runs(tmp_path / "gg.rrd")
-    assert [run.label for run in runs] == ["ppc", "ppc_2"]
-    for run in runs:
+    assert [run.label for run in runs] == ["ppc", "no_ppc"]
+    for run, source in zip(runs, (good_run, other_run), strict=True):
+        original = read_run(source).events
+        assert {e.kind for e in original} >= {EventKind.RUN_STARTED, EventKind.RUN_STOPPED}
         assert [(e.step, e.kind, e.message, dict(e.data)) for e in run.events] == [
             (e.step, e.kind, e.message, dict(e.data)) for e in original
         ]
@@ -278,12 +295,210 @@ def test_comparison_dashboard_shows_what_the_comparison_recorded(direct):
     assert {p for p in recorded if p.split("/", 3)[3] in compared} <= shown
 
 
-def test_bad_labels_and_mixed_options(good_run, tmp_path, cli_env):
+def test_bad_labels_and_mixed_options(good_run, other_run, tmp_path, cli_env):
     done = heli("compare", str(good_run), "--labels", "a,b", cwd=tmp_path, env=cli_env)
     assert_one_line_error(done, "--labels names 2 runs")
     done = heli(
-        "compare", str(good_run), str(good_run), "--labels", "a/b,c", cwd=tmp_path, env=cli_env
+        "compare", str(good_run), str(other_run), "--labels", "a/b,c", cwd=tmp_path, env=cli_env
     )
     assert_one_line_error(done, "label 'a/b'")
     done = heli("compare", str(good_run), "--duration", "3", cwd=tmp_path, env=cli_env)
     assert_one_line_error(done, "apply only when no recordings")
+
+
+# -- comparisons that check what they compare -------------------------------------------------
+def test_one_run_or_the_same_run_twice_is_refused(good_run, other_run, tmp_path, cli_env):
+    done = heli("compare", str(good_run), cwd=tmp_path, env=cli_env)
+    assert done.returncode == 2
+    assert_one_line_error(done, "two runs at least, got 1")
+    # the same file under two spellings: the resolved path is the same
+    again = Path("..") / good_run.parent.name / good_run.name
+    done = heli("compare", good_run.name, str(again), cwd=good_run.parent, env=cli_env)
+    assert done.returncode == 2
+    assert_one_line_error(done, "given twice")
+    done = heli("report", str(good_run), str(good_run), cwd=tmp_path, env=cli_env)
+    assert done.returncode == 2
+    assert_one_line_error(done, "given twice")
+    # the same run in two files: its recording and a comparison recording made from it
+    done = heli(
+        "compare", str(good_run), str(other_run), "--record", "go.rrd", cwd=tmp_path, env=cli_env
+    )
+    assert done.returncode == 0, done.stderr
+    run_id = read_run(good_run).properties["run_id"]
+    for command in ("compare", "report"):
+        done = heli(command, str(good_run), "go.rrd", cwd=tmp_path, env=cli_env)
+        assert done.returncode == 2
+        assert_one_line_error(done, f"run {run_id} is given twice")
+    assert not (tmp_path / "recordings").exists()  # refused before anything was written
+
+
+@pytest.fixture(scope="module")
+def two_rates(tmp_path_factory):
+    """A 1 s ppc run at 1000 Hz and a 1 s no_ppc run at 500 Hz, seed 3."""
+    import os
+
+    folder = tmp_path_factory.mktemp("rates")
+    env = dict(os.environ)
+    for args in (
+        ("--record", "fast.rrd"),
+        ("--no-ppc", "--rate", "500", "--seed", "3", "--record", "slow.rrd"),
+    ):
+        done = heli("run", "--duration", "1", *args, cwd=folder, env=env)
+        assert done.returncode == 0, done.stderr
+    return folder
+
+
+def test_differing_rates_are_compared_after_one_warning_with_the_diff(two_rates, tmp_path, cli_env):
+    fast, slow = two_rates / "fast.rrd", two_rates / "slow.rrd"
+    done = heli(
+        "compare", str(fast), str(slow), "--record", "fs.rrd", "--json", cwd=tmp_path, env=cli_env
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("warning: "), done.stderr
+    assert "run.rate_hz (ppc: 1000, no_ppc: 500)" in lines[0]
+    assert "run.seed (ppc: 0, no_ppc: 3)" in lines[0]
+    assert "duration" not in lines[0]  # both last 1 s
+    document = json.loads(done.stdout)
+    assert document["config_diff"]["run.rate_hz"] == {"ppc": 1000.0, "no_ppc": 500.0}
+    assert document["config_diff"]["run.seed"] == {"ppc": 0, "no_ppc": 3}
+    assert "run.duration_s" not in document["config_diff"]
+    assert {"run.rate_hz", "run.seed"} <= set(document["conditions_differ"])
+    # every key of the diff differs in the recorded configs, and no other key does
+    configs = [json.loads(read_run(p).properties["config_json"]) for p in (fast, slow)]
+
+    def flat(tree, prefix=""):
+        for key, value in tree.items():
+            name = f"{prefix}{key}"
+            if isinstance(value, dict):
+                yield from flat(value, f"{name}.")
+            else:
+                yield name, value
+
+    a, b = (dict(flat(c)) for c in configs)
+    assert set(document["config_diff"]) == {k for k in a if a[k] != b[k]}
+    # the same in the text table, and in the report of the two files: one side-by-side table
+    text = heli("report", str(fast), str(slow), cwd=tmp_path, env=cli_env)
+    assert text.returncode == 0, text.stderr
+    assert text.stderr.count("warning: ") == 1
+    assert text.stdout.count("┏") == 2  # the metrics side by side, then the config differences
+    header = next(line for line in text.stdout.splitlines() if "metric" in line)
+    assert "ppc" in header and "no_ppc" in header and "no_ppc/ppc" in header
+    row = next(line for line in text.stdout.splitlines() if "run.rate_hz *" in line)
+    assert "1000.0" in row and "500.0" in row
+
+
+def test_report_json_says_how_each_run_ended_and_under_which_conditions(two_rates, cli_env):
+    done = heli("report", "fast.rrd", "slow.rrd", "--json", cwd=two_rates, env=cli_env)
+    assert done.returncode == 0, done.stderr
+    document = json.loads(done.stdout)
+    info = document["info"]
+    assert list(info) == ["ppc", "no_ppc"]
+    slow = info["no_ppc"]
+    assert (slow["status"], slow["reason"], slow["variant"]) == ("completed", "-", "no_ppc")
+    assert (slow["seed"], slow["rate_hz"], slow["duration_s"]) == (3, 500.0, 1.0)
+    assert slow["x0"] == [0.2, 0.2, 0.2, 0.2]  # the default
+    assert slow["samples"] == 500 and slow["deadline_misses"] == 0
+    recorded = json.loads(read_run(two_rates / "slow.rrd").properties["config_json"])
+    assert slow["config"] == recorded
+    assert info["ppc"]["config"]["run"]["rate_hz"] == 1000.0
+    assert document["status"] == {"ppc": "completed", "no_ppc": "completed"}
+    for label in info:
+        if "outcome" in document["runs"][label]:  # the metrics' own verdict, passed through
+            assert info[label]["outcome"] == document["runs"][label]["outcome"]
+
+
+def test_counts_in_the_paper_comparison_are_differences(direct):
+    folder, stdout, metrics = direct
+    for axis in ("pitch", "yaw"):
+        runs = metrics["runs"]
+        for name in ("violations", "funnel_events"):
+            expected = runs["no_ppc"][axis][name] - runs["ppc"][axis][name]
+            assert metrics["differences"]["no_ppc"][axis][name] == expected
+            assert name not in metrics["ratios"]["no_ppc"][axis]
+        iae = runs["no_ppc"][axis]["iae"] / runs["ppc"][axis]["iae"]
+        assert metrics["ratios"]["no_ppc"][axis]["iae"] == pytest.approx(iae, rel=1e-12)
+    rows = [line for line in stdout.splitlines() if "funnel_events" in line]
+    assert len(rows) == 2
+    for row, axis in zip(rows, ("pitch", "yaw"), strict=True):
+        difference = metrics["differences"]["no_ppc"][axis]["funnel_events"]
+        said = "0" if difference == 0 else f"{difference:+d}"
+        assert row.split("│")[-2].strip() == said
+
+
+def _constructed(label: str, metrics: dict, deadline_misses: int = 0, **run):
+    """A run made up for the test: its metrics given, not computed."""
+    from heli_service import config
+    from heli_service.record.readback import RecordedRun
+    from heli_service.run.schema import WIDTH
+
+    overrides = {f"run.{key}": value for key, value in run.items()}
+    return RecordedRun(
+        label=label,
+        samples=np.zeros((0, WIDTH)),
+        events=[],
+        properties={"run_id": f"id-{label}", "variant": label},
+        result={"status": "completed", "deadline_misses": deadline_misses},
+        config=config.load(overrides=overrides),
+        loop_metrics=metrics,
+    )
+
+
+def test_known_counts_are_differences_and_zero_denominators_are_not_numbers():
+    from rich.console import Console
+
+    from heli_service.cli.view import comparison_table
+    from heli_service.record.compare import metrics_document
+
+    def axis(violations, funnel_events, iae, saturated):
+        return {
+            "iae": iae,
+            "violations": violations,
+            "funnel_events": funnel_events,
+            "saturated_fraction": saturated,
+        }
+
+    a = _constructed("a", {"pitch": axis(0, 1, 0.0, 0.0), "yaw": axis(3, 0, 2.0, 0.5)}, 4)
+    b = _constructed("b", {"pitch": axis(0, 0, 0.5, 0.0), "yaw": axis(0, 9, 1.0, 0.25)}, 7)
+    document = metrics_document([a, b])
+    assert document["differences"]["b"]["pitch"] == {"violations": 0, "funnel_events": -1}
+    assert document["differences"]["b"]["yaw"] == {"violations": -3, "funnel_events": 9}
+    assert document["differences"]["b"]["deadline_misses"] == 3
+    # 0.5/0 and 0/0 are not numbers (not ∞, not 1); 1/2 and 0.25/0.5 are
+    assert document["ratios"]["b"]["pitch"] == {"iae": None, "saturated_fraction": None}
+    assert document["ratios"]["b"]["yaw"] == {"iae": 0.5, "saturated_fraction": 0.5}
+    console = Console(record=True, width=200)
+    console.print(comparison_table(document))
+    cells = {
+        tuple(cell.strip() for cell in line.split("│")[1:3]): line.split("│")[-2].strip()
+        for line in console.export_text().splitlines()
+        if line.startswith("│")
+    }
+    assert cells[("yaw", "violations")] == "-3"
+    assert cells[("yaw", "funnel_events")] == "+9"
+    assert cells[("pitch", "violations")] == "0"
+    assert cells[("pitch", "iae")] == "n/a"
+    assert cells[("pitch", "saturated_fraction")] == "n/a"
+    assert cells[("yaw", "iae")] == "0.5"
+    assert cells[("run", "deadline_misses")] == "+3"
+
+
+def test_titles_state_only_the_conditions_the_runs_share():
+    from heli_service.record.compare import figure_title
+
+    metrics = {"pitch": {}, "yaw": {}}
+    same = [_constructed(label, metrics, duration_s=5.0) for label in ("a", "b")]
+    assert figure_title(same) == "a vs b — x0 = [0.2, 0.2, 0.2, 0.2], 5 s at 1000 Hz"
+    rates = [
+        _constructed("a", metrics, duration_s=20.0),
+        _constructed("b", metrics, duration_s=20.0, rate_hz=500.0),
+    ]
+    title = figure_title(rates)
+    assert "20 s" in title and "rates differ" in title and "Hz" not in title
+    both = [
+        _constructed("a", metrics, duration_s=20.0),
+        _constructed("b", metrics, duration_s=5.0, rate_hz=500.0, x0=[0.1, 0, 0, 0]),
+    ]
+    title = figure_title(both)
+    assert "durations and rates differ" in title and "x0 differs" in title
+    assert "20 s" not in title and "1000" not in title

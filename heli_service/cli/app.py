@@ -56,6 +56,7 @@ def _register() -> None:
         run.run,
         view.compare,
         view.report,
+        view.export,
         service.serve,
         service.router,
         service.rigs,

@@ -48,6 +48,11 @@ def say_note(message: str) -> None:
     print(f"note: {message}", file=sys.stderr, flush=True)
 
 
+def say_warning(message: str) -> None:
+    """One line about something doubtful the command goes on with (``warning: …``)."""
+    print(f"warning: {message}", file=sys.stderr, flush=True)
+
+
 def parse_x0(text: str) -> tuple[float, float, float, float]:
     """``"θ,φ,θ̇,φ̇"`` (rad, rad/s) → a 4-tuple, or a ConfigError naming the problem."""
     parts = [p.strip() for p in text.split(",")]

@@ -1,4 +1,5 @@
-"""``heli view``, ``compare``, ``report``: recordings opened in the viewer, compared, reported.
+"""``heli view``, ``compare``, ``report``, ``export``: recordings opened in the viewer,
+compared, reported, exported.
 
 The command bodies only; :mod:`heli_service.cli.app` registers them. Errors are
 :class:`HeliError` (one line, exit 2, printed by :func:`heli_service.cli.app.main`); a web
@@ -31,10 +32,12 @@ from heli_service.cli.common import (
     fmt,
     metrics_table,
     out,
+    say_warning,
 )
 from heli_service.cli.run import execute, finish
-from heli_service.core.metrics import METRIC_NAMES
+from heli_service.core.model import AXES
 from heli_service.errors import ConfigError
+from heli_service.record.export import ExportFormat
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, open_native, serve_web
 from heli_service.run.schema import Status
 
@@ -95,24 +98,103 @@ def view(
             signal.signal(sig, old)
 
 
-def comparison_table(document: dict[str, Any]) -> Table:
-    """Metrics of every run side by side, with each run's ratio to the first."""
+def comparison_table(
+    document: dict[str, Any], status: dict[str, str] | None = None, title: str | None = None
+) -> Table:
+    """Metrics of every run side by side, and each later run against the first: a ratio for
+    a continuous metric (``n/a`` where the first run's is 0 or none), a difference for a
+    count (``+3``, ``0``). ``status`` adds a row saying how each run ended."""
     runs = document["runs"]
     labels = list(runs)
-    table = Table(title=f"comparison: {' vs '.join(labels)}", title_justify="left")
+    first, later = labels[0], labels[1:]
+    table = Table(
+        title=title or f"comparison: {' vs '.join(labels)}",
+        title_justify="left",
+        caption=f"x/{first}: the ratio to {first}; for counts (integers), the difference (+n)",
+        caption_justify="left",
+    )
     table.add_column("axis")
     table.add_column("metric")
     for label in labels:
         table.add_column(label, justify="right")
-    for label in labels[1:]:
-        table.add_column(f"{label}/{labels[0]}", justify="right")
-    for axis in ("pitch", "yaw"):
-        for name in METRIC_NAMES:
-            values = [fmt(runs[label][axis][name]) for label in labels]
-            ratios = [fmt(document["ratios"][label][axis][name]) for label in labels[1:]]
-            table.add_row(axis, name, *values, *ratios)
+    for label in later:
+        table.add_column(f"{label}/{first}", justify="right")
+    for axis in AXES:
+        names = dict.fromkeys(name for label in labels for name in runs[label].get(axis, {}))
+        for name in names:
+            values = [fmt(runs[label].get(axis, {}).get(name)) for label in labels]
+            against = [_against(document, label, axis, name) for label in later]
+            table.add_row(axis, name, *values, *against)
         table.add_section()
+    if status is not None:
+        table.add_row("run", "status", *(status[label] for label in labels), *[""] * len(later))
+    misses = [document["differences"][label]["deadline_misses"] for label in later]
+    if any(value is not None for value in misses) or not later:
+        table.add_row(
+            "run",
+            "deadline_misses",
+            *(fmt(document["deadline_misses"].get(label)) for label in labels),
+            *(_difference(value) for value in misses),
+        )
     return table
+
+
+def _against(document: dict[str, Any], label: str, axis: str, name: str) -> str:
+    """The ratio or the difference the document holds for one metric of one run."""
+    differences = document["differences"][label][axis]
+    if name in differences:
+        return _difference(differences[name])
+    value = document["ratios"][label][axis].get(name)
+    return "n/a" if value is None else fmt(value)
+
+
+def _difference(value: int | None) -> str:
+    if value is None:
+        return "n/a"
+    return "0" if value == 0 else f"{value:+d}"
+
+
+def config_diff_table(document: dict[str, Any]) -> Table | None:
+    """The config keys whose values differ between the runs (None when none do); a key marked
+    ``*`` is a condition the runs were meant to share."""
+    diff = document["config_diff"]
+    if not diff:
+        return None
+    conditions = set(document["conditions_differ"])
+    labels = list(document["runs"])
+    table = Table(title="config differences", title_justify="left")
+    table.add_column("key")
+    for label in labels:
+        table.add_column(label, justify="right")
+    for key, values in diff.items():
+        mark = " *" if key in conditions else ""
+        table.add_row(f"{key}{mark}", *(json.dumps(values.get(label)) for label in labels))
+    return table
+
+
+def print_comparison(document: dict[str, Any], status: dict[str, str] | None = None) -> None:
+    """The side-by-side table, then the config differences if there are any."""
+    out.print(comparison_table(document, status))
+    print_config_diff(document)
+
+
+def print_config_diff(document: dict[str, Any]) -> None:
+    """The config differences of a comparison, if there are any."""
+    diff = config_diff_table(document)
+    if diff is not None:
+        out.print(diff)
+        if document["conditions_differ"]:
+            out.print("* a condition the runs were meant to share")
+
+
+def checked_comparison(runs: list[RecordedRun]) -> None:
+    """Refuse what cannot be compared; warn (one line) about conditions that differ."""
+    from heli_service.record import compare as cmp
+
+    cmp.check_comparable(runs)
+    warning = cmp.differences_warning(cmp.config_diff(runs))
+    if warning:
+        say_warning(warning)
 
 
 def compare(
@@ -149,6 +231,7 @@ def compare(
                 "run options (--duration, --config, …) apply only when no recordings are given"
             )
         runs = cmp.load_recordings(recordings, label_list)
+        checked_comparison(runs)
         outputs = Outputs.checked(record, figure, metrics, config_mod.RecordingConfig().dir)
     else:
         cfg = experiment_config(config_file, set_, duration=duration, rate=rate, x0=x0, seed=seed)
@@ -159,7 +242,7 @@ def compare(
     if as_json:
         out.print_json(json.dumps({**document, **outputs.paths()}))
         return
-    out.print(comparison_table(document))
+    print_comparison(document, {run.label: outcome(run.result) for run in runs})
     for name, path in outputs.paths().items():
         out.print(f"{name}: {path}")
 
@@ -238,7 +321,14 @@ class Outputs:
 
 
 def report(
-    recording: Annotated[Path, typer.Argument(help="A recording from heli run or heli compare.")],
+    recordings: Annotated[
+        list[Path],
+        typer.Argument(
+            help="Recordings from heli run or heli compare; several: compared side by side.",
+            metavar="RECORDINGS...",
+            show_default=False,
+        ),
+    ],
     partial: Annotated[
         bool,
         typer.Option(
@@ -248,18 +338,30 @@ def report(
     ] = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Metrics of a recording (every run in it, for a comparison recording)."""
+    """Metrics of a recording; of several runs (a comparison, or several files) side by side."""
     from heli_service.record import compare as cmp
 
-    runs = cmp.load_recordings([recording], partial=partial, empty=True)
+    runs = cmp.load_recordings(recordings, partial=partial, empty=True)
+    if len(runs) > 1:
+        checked_comparison(runs)
+    document = cmp.metrics_document(runs)
+    status = {run.label: outcome(run.result) for run in runs}
     if as_json:
-        document = cmp.metrics_document(runs)
-        document["status"] = {run.label: outcome(run.result) for run in runs}
+        document["status"] = status
+        document["info"] = {run.label: cmp.run_info(run) for run in runs}
         out.print_json(json.dumps(document))
         return
+    if len(runs) > 1:
+        names = ", ".join(path.name for path in recordings)
+        out.print(comparison_table(document, status, f"{names}: {' vs '.join(status)}"))
+        print_config_diff(document)
+    else:
+        (run,) = runs
+        out.print(
+            metrics_table(run.metrics, f"{recordings[0].name}: {run.label} — {status[run.label]}")
+        )
     for run in runs:
-        said = outcome(run.result)
-        out.print(metrics_table(run.metrics, f"{recording.name}: {run.label} — {said}"))
+        said = status[run.label]
         if not run.result:
             out.print(
                 f"{run.label}: the run did not end in this recording: {len(run.samples)} samples, "
@@ -282,3 +384,39 @@ def outcome(result: dict[str, Any]) -> str:
     status = str(result.get("status", "?"))
     reason = str(result.get("reason") or "-")
     return status if reason == "-" else f"{status}: {reason}"
+
+
+def export(
+    recording: Annotated[Path, typer.Argument(help="A recording from heli run or heli compare.")],
+    format_: Annotated[
+        ExportFormat,
+        typer.Option(
+            "--format",
+            help="csv, parquet or mat (MATLAB).",
+            case_sensitive=False,
+            show_default=False,
+        ),
+    ],
+    out_path: Annotated[
+        Path | None,
+        typer.Option("--out", help="Target file (default: next to the recording, new suffix)."),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing target.")] = False,
+    run_label: Annotated[
+        str | None, typer.Option("--run", help="Which run of a comparison recording (its label).")
+    ] = None,
+    partial: Annotated[
+        bool,
+        typer.Option("--partial", help="Also read a recording the run never closed (a .partial)."),
+    ] = False,
+) -> None:
+    """Write a run's samples (every signal by name) as CSV, Parquet or a MATLAB .mat file."""
+    from heli_service.record import compare as cmp
+    from heli_service.record.export import default_path, export_run
+    from heli_service.record.readback import pick_run
+
+    runs = cmp.load_recordings([recording], partial=partial, empty=True)
+    run = pick_run(runs, run_label, recording)
+    target = out_path or default_path(recording, format_)
+    export_run(run, format_, target, force=force)
+    out.print(f"{format_.value}: {target} ({len(run.samples)} samples, {len(run.signals)} signals)")

@@ -3,25 +3,29 @@
 A comparison is a list of :class:`~heli_service.record.readback.RecordedRun` (label, samples,
 events, recording properties, typed config, metrics), made either from fresh
 :class:`~heli_service.run.result.RunResult` s (:func:`from_result`) or read from recordings
-(:func:`load_recordings`). From it come one comparison recording (each run under
-``/runs/<label>/`` with the contract's sub-paths, :class:`ComparisonWriter`), the metrics side
-by side with their ratios, and a figure in the manner of the seed's Figures 3/4. The Rerun
-viewer cannot overlay two files, hence one recording with re-prefixed paths.
+(:func:`load_recordings`). What is compared is checked first (:func:`check_comparable`: two
+runs at least, none twice; :func:`condition_differences`: the conditions that should agree).
+From it come one comparison recording (each run under ``/runs/<label>/`` with the contract's
+sub-paths, :class:`ComparisonWriter`), the metrics side by side (:func:`metrics_document`:
+ratios to the first run for continuous metrics, differences for counts, the config keys that
+differ) and a figure in the manner of the seed's Figures 3/4. The Rerun viewer cannot overlay
+two files, hence one recording with re-prefixed paths.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import re
 import uuid
-from collections.abc import Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import replace
 from datetime import UTC, datetime
+from numbers import Integral, Real
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeGuard
 
 from heli_service.config import Config
-from heli_service.core.metrics import METRIC_NAMES
 from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import (
@@ -71,11 +75,22 @@ def load_recordings(
 ) -> list[RecordedRun]:
     """Read runs from recordings, refusing incomplete files and files that are not heli runs.
 
-    ``labels`` renames the runs in order (default: their own labels, made unique).
-    ``partial`` also takes a recording that was never closed (a ``.partial``, or one without
-    its end-of-run record): what it holds, with an empty ``result``. ``empty`` also takes a
-    closed run without samples (one that failed at its first sample: a report, not a plot).
+    ``labels`` renames the runs in order (default: their variants, a clash told apart by the
+    tail of each run id: ``ppc``, ``ppc-7e1d88``). ``partial`` also takes a recording that was
+    never closed (a ``.partial``, or one without its end-of-run record): what it holds, with
+    an empty ``result``. ``empty`` also takes a closed run without samples (one that failed at
+    its first sample: a report, not a plot). A file named twice (the same resolved path) is
+    refused: it would be compared with itself.
     """
+    seen: dict[Path, Path] = {}
+    for path in map(Path, paths):
+        resolved = path.resolve()
+        if resolved in seen:
+            raise ConfigError(
+                f"{path} is given twice ({seen[resolved]} is {resolved} too): a run compared "
+                "with itself shows nothing"
+            )
+        seen[resolved] = path
     runs = [run for path in paths for run in _read_complete(Path(path), partial, empty)]
     if labels is not None:
         if len(labels) != len(runs):
@@ -84,12 +99,42 @@ def load_recordings(
             )
         names = list(labels)
     else:
-        names = unique_labels([run.label for run in runs])
+        names = default_labels(runs)
     for name in names:
         check_label(name)
     if len(set(names)) != len(names):
         raise ConfigError(f"labels must be unique, got {', '.join(names)}")
     return [replace(run, label=name) for run, name in zip(runs, names, strict=True)]
+
+
+def check_comparable(runs: Sequence[RecordedRun]) -> None:
+    """Refuse a comparison of fewer than two runs, or one holding the same run twice.
+
+    The same run is the same ``run_id`` (a recording and a comparison recording made from it
+    hold the same run under two file names).
+    """
+    if len(runs) < 2:
+        where = f" ({runs[0].path})" if runs and runs[0].path else ""
+        raise ConfigError(
+            f"a comparison needs two runs at least, got {len(runs)}{where}; "
+            "give two recordings, or none to run the variants now"
+        )
+    first: dict[str, RecordedRun] = {}
+    for run in runs:
+        run_id = run.properties.get("run_id")
+        if run_id is None:
+            continue
+        if run_id in first:
+            other = first[run_id]
+            raise ConfigError(
+                f"run {run_id} is given twice ({_origin(other)} and {_origin(run)}): "
+                "a run compared with itself shows nothing"
+            )
+        first[run_id] = run
+
+
+def _origin(run: RecordedRun) -> str:
+    return f"{run.path}: {run.label}" if run.path else run.label
 
 
 def _read_complete(path: Path, partial: bool = False, empty: bool = False) -> list[RecordedRun]:
@@ -130,6 +175,18 @@ def unique_labels(labels: Sequence[str]) -> list[str]:
     return out
 
 
+def default_labels(runs: Sequence[RecordedRun]) -> list[str]:
+    """Each run's own label (its variant); runs sharing one are told apart by their run ids'
+    last part (``ppc``, ``ppc-7e1d88``), made unique whatever is left."""
+    own = [run.label for run in runs]
+    labels = []
+    for run, label in zip(runs, own, strict=True):
+        tail = str(run.properties.get("run_id", "")).rsplit("-", 1)[-1]
+        clash = own.count(label) > 1
+        labels.append(f"{label}-{tail}" if clash and LABEL_PATTERN.match(tail) else label)
+    return unique_labels(labels)
+
+
 def comparison_path(folder: Path) -> Path:
     """A time-sortable file name for a comparison recording under ``folder``."""
     now = datetime.now(UTC)
@@ -137,10 +194,80 @@ def comparison_path(folder: Path) -> Path:
 
 
 def figure_title(runs: Sequence[RecordedRun]) -> str:
-    """``ppc vs no_ppc — x0 = (…), 20 s at 1000 Hz`` (the conditions of the first run)."""
-    first = runs[0].config.run
+    """``ppc vs no_ppc — x0 = (…), 20 s at 1000 Hz``: each condition stated when the runs
+    agree on it, else said to differ (never the first run's taken for all)."""
     labels = " vs ".join(run.label for run in runs)
-    return f"{labels} — x0 = {list(first.x0)}, {first.duration_s:g} s at {first.rate_hz:g} Hz"
+
+    def agreed(values: list, said) -> str | None:
+        return said(values[0]) if all(v == values[0] for v in values) else None
+
+    x0 = agreed([list(run.config.run.x0) for run in runs], lambda v: f"x0 = {v}")
+    duration = agreed([run.config.run.duration_s for run in runs], lambda v: f"{v:g} s")
+    rate = agreed([run.config.run.rate_hz for run in runs], lambda v: f"{v:g} Hz")
+    timing = (
+        f"{duration} at {rate}"
+        if duration and rate
+        else ", ".join(
+            [duration or "durations differ", rate or "rates differ"]
+            if duration or rate
+            else ["durations and rates differ"]
+        )
+    )
+    return f"{labels} — {x0 or 'x0 differs'}, {timing}"
+
+
+#: The conditions a comparison is meant to hold equal (config keys or sections, dotted): runs
+#: differing in any are compared only after a warning. The variant is what is compared.
+CONDITIONS = ("run.duration_s", "run.rate_hz", "reference", "run.x0", "run.seed", "plant")
+
+
+def flat_config(cfg: Config) -> dict[str, Any]:
+    """The config as ``{"run.rate_hz": 1000.0, "run.x0": [...], …}`` (lists stay values)."""
+
+    def walk(prefix: str, value: Any) -> Iterator[tuple[str, Any]]:
+        if isinstance(value, Mapping):
+            for key, inner in value.items():
+                yield from walk(f"{prefix}.{key}" if prefix else str(key), inner)
+        else:
+            yield prefix, value
+
+    return dict(walk("", cfg.model_dump(mode="json")))
+
+
+def config_diff(runs: Sequence[RecordedRun]) -> dict[str, dict[str, Any]]:
+    """Every config key whose value is not the same in all runs: ``{key: {label: value}}``
+    (a key one run lacks, e.g. from an older version, has ``None`` there)."""
+    flats = [flat_config(run.config) for run in runs]
+    keys = list(dict.fromkeys(key for flat in flats for key in flat))
+    return {
+        key: {run.label: flat.get(key) for run, flat in zip(runs, flats, strict=True)}
+        for key in keys
+        if any(flat.get(key) != flats[0].get(key) for flat in flats[1:])
+        or any(key not in flat for flat in flats)
+    }
+
+
+def condition_differences(diff: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """The keys of a :func:`config_diff` that are :data:`CONDITIONS`."""
+    return [
+        key for key in diff if any(key == name or key.startswith(f"{name}.") for name in CONDITIONS)
+    ]
+
+
+def differences_warning(diff: Mapping[str, Mapping[str, Any]]) -> str | None:
+    """One line naming each differing condition with every run's value, or None."""
+    keys = condition_differences(diff)
+    if not keys:
+        return None
+    said = "; ".join(
+        f"{key} ({', '.join(f'{label}: {_said(value)}' for label, value in diff[key].items())})"
+        for key in keys
+    )
+    return f"the runs were not made under the same conditions: {said}; compared anyway"
+
+
+def _said(value: Any) -> str:
+    return f"{value:g}" if isinstance(value, float) else json.dumps(value)
 
 
 class ComparisonWriter:
@@ -184,32 +311,93 @@ def _send_run(rec, run: RecordedRun, index: int) -> None:
 
 
 def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
-    """``{"runs": {label: {"pitch": {...}, "yaw": {...}}}, "ratios": ...}`` (ratios to the first)."""
+    """The comparison in numbers (JSON-safe: ∞ and NaN become null).
+
+    ``runs``: each run's metrics (``{label: {"pitch": {...}, "yaw": {...}, …}}``, passed
+    through whole); ``ratios``: each later run's continuous metrics over the first run's
+    (``ratios_to``), null where that is not a number (a zero or missing denominator);
+    ``differences``: its counts (integer metrics, and ``deadline_misses``) minus the first
+    run's; ``deadline_misses``: each run's (null: not recorded); ``config_diff``:
+    :func:`config_diff`; ``conditions_differ``: the keys of it that
+    are :data:`CONDITIONS`.
+    """
     first = runs[0]
-    ratios = {
-        run.label: {
-            axis: {
-                name: ratio(run.metrics[axis][name], first.metrics[axis][name])
-                for name in METRIC_NAMES
-            }
-            for axis in AXES
-        }
-        for run in runs[1:]
-    }
+    ratios: dict[str, dict[str, dict[str, float | None]]] = {}
+    differences: dict[str, dict[str, Any]] = {}
+    for run in runs[1:]:
+        ratios[run.label] = {}
+        differences[run.label] = {}
+        for axis in AXES:
+            mine, theirs = run.metrics.get(axis, {}), first.metrics.get(axis, {})
+            ratios[run.label][axis] = {}
+            differences[run.label][axis] = {}
+            for name in dict.fromkeys([*theirs, *mine]):
+                a, b = theirs.get(name), mine.get(name)
+                if is_count(a) and is_count(b):
+                    differences[run.label][axis][name] = int(b) - int(a)
+                elif _is_number(a) or _is_number(b):
+                    ratios[run.label][axis][name] = ratio(b, a)
+        a, b = first.result.get("deadline_misses"), run.result.get("deadline_misses")
+        differences[run.label]["deadline_misses"] = (
+            int(b) - int(a) if is_count(a) and is_count(b) else None
+        )
+    diff = config_diff(runs)
     return json_safe(
         {
             "runs": {run.label: run.metrics for run in runs},
             "ratios_to": first.label,
             "ratios": ratios,
+            "differences": differences,
+            "deadline_misses": {run.label: run.result.get("deadline_misses") for run in runs},
+            "config_diff": diff,
+            "conditions_differ": condition_differences(diff),
         }
     )
 
 
-def ratio(value: float, reference: float) -> float:
-    """value / reference, with 0/0 = 1 and x/0 = inf."""
-    if reference == 0:
-        return 1.0 if value == 0 else float("inf")
-    return value / reference
+def run_info(run: RecordedRun) -> dict[str, Any]:
+    """What a report says of a run beside its metrics: identity, how it ended, the conditions
+    (seed, x0, rate_hz, duration_s) and the full config as JSON data; the metrics' own
+    ``outcome`` when they carry one."""
+    cfg = run.config.run
+    info = {
+        "run_id": run.properties.get("run_id"),
+        "variant": run.properties.get("variant"),
+        "plant_kind": run.properties.get("plant_kind"),
+        "recording": str(run.path) if run.path else None,
+        "status": run.result.get("status"),  # None: the run did not end in this recording
+        "reason": run.result.get("reason"),
+        "samples": len(run.samples),
+        "deadline_misses": run.result.get("deadline_misses"),
+        "seed": cfg.seed,
+        "x0": list(cfg.x0),
+        "rate_hz": cfg.rate_hz,
+        "duration_s": cfg.duration_s,
+        "config": run.config.model_dump(mode="json"),
+    }
+    if "outcome" in run.metrics:
+        info["outcome"] = run.metrics["outcome"]
+    return json_safe(info)
+
+
+def is_count(value: Any) -> TypeGuard[Integral]:
+    """An integer (a count: violations, funnel events, deadline misses), not a bool."""
+    return isinstance(value, Integral) and not isinstance(value, bool)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, Real) and not isinstance(value, bool)
+
+
+def ratio(value: Any, reference: Any) -> float | None:
+    """value / reference, or None where that is no number: a zero, missing or non-finite
+    denominator, or a missing numerator (never 1 or 0 by accident)."""
+    if not (_is_number(value) and _is_number(reference)):
+        return None
+    if reference == 0 or not math.isfinite(float(reference)):
+        return None
+    quotient = float(value) / float(reference)
+    return None if math.isnan(quotient) else quotient
 
 
 def same_conditions(cfg: Config) -> list[Config]:

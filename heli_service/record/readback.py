@@ -70,6 +70,12 @@ class RecordedRun:
         """One signal by name (see :mod:`heli_service.run.schema`)."""
         return self.samples[:, COLUMN[name]]
 
+    @property
+    def signals(self) -> dict[str, np.ndarray]:
+        """Every signal by name, in the schema's order (views of :attr:`samples`; units in
+        :data:`heli_service.run.schema.SIGNALS`)."""
+        return {name: self.samples[:, index] for name, index in COLUMN.items()}
+
 
 def _first(value: Any) -> Any:
     return value[0] if isinstance(value, list) and len(value) == 1 else value
@@ -116,6 +122,23 @@ def read_runs(path: Path | str) -> list[RecordedRun]:
     order = _comparison_order(chunks)
     labels.sort(key=lambda label: order.index(label) if label in order else len(order))
     return [run_from_chunks(path, chunks, run_root(label)) for label in labels]
+
+
+def pick_run(runs: list[RecordedRun], label: str | None, path: Path | str) -> RecordedRun:
+    """The run labelled ``label`` among ``runs`` (read from ``path``); with no label, the only
+    one (a comparison recording holds several: name one)."""
+    labels = [run.label for run in runs]
+    if label is None:
+        if len(runs) == 1:
+            return runs[0]
+        raise ConfigError(
+            f"{path} is a comparison of {len(runs)} runs ({', '.join(labels)}); name one "
+            "(--run LABEL, or load(path, run=LABEL))"
+        )
+    for run in runs:
+        if run.label == label:
+            return run
+    raise ConfigError(f"{path} holds no run {label!r}; it holds {', '.join(labels)}")
 
 
 def _comparison_order(chunks: list) -> list[str]:

@@ -1,0 +1,155 @@
+"""A recorded run's samples as CSV, Parquet or MATLAB .mat (``heli export``).
+
+Every format holds every signal of :data:`heli_service.run.schema.SIGNALS`, under its own
+name and in its order, exactly as :func:`heli_service.record.readback.read_run` gives it back
+(a bound of ``inf`` is ∞: a funnel start). CSV is the signals only, one row per sample, each
+float written as its ``repr`` (which reads back to the same float). Parquet also carries the
+events, the config and the recording properties as JSON text in the file's metadata
+(``heli.events``, ``heli.config``, ``heli.properties``, ``heli.result``). A .mat file has one
+column vector per signal, ``events`` as a struct of columns (``step``, ``time_s``, ``kind``,
+``message``, ``data_json``), and ``config_json`` / ``properties_json`` / ``result_json`` as
+strings (MATLAB: ``jsondecode(config_json)``).
+
+pyarrow comes with rerun-sdk; scipy is a dependency. Both are imported only when a file of
+their format is written.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from enum import StrEnum
+from pathlib import Path
+
+import numpy as np
+
+from heli_service.errors import RecordingError
+from heli_service.record.readback import RecordedRun
+from heli_service.run.result import json_safe
+from heli_service.run.schema import NAMES
+
+#: The metadata keys of a Parquet export (JSON text each).
+PARQUET_METADATA = ("heli.events", "heli.config", "heli.properties", "heli.result")
+
+
+class ExportFormat(StrEnum):
+    """What ``heli export`` writes; the value is also the default file suffix."""
+
+    CSV = "csv"
+    PARQUET = "parquet"
+    MAT = "mat"
+
+
+def default_path(recording: Path, fmt: ExportFormat) -> Path:
+    """Next to the recording, with the format's suffix: ``runs/x.rrd`` → ``runs/x.csv``."""
+    return recording.with_suffix(f".{fmt.value}")
+
+
+def signals_of(run: RecordedRun) -> dict[str, np.ndarray]:
+    """Each signal of the run by its schema name (float64 columns, ``step`` as int64)."""
+    columns = {name: run.column(name) for name in NAMES}
+    columns["step"] = columns["step"].astype(np.int64)
+    return columns
+
+
+def events_json(run: RecordedRun) -> str:
+    """The run's events as a JSON list of ``{step, time_s, kind, message, data}``."""
+    return json.dumps(
+        json_safe(
+            [
+                {
+                    "step": e.step,
+                    "time_s": e.time_s,
+                    "kind": str(e.kind),
+                    "message": e.message,
+                    "data": dict(e.data),
+                }
+                for e in run.events
+            ]
+        )
+    )
+
+
+def export_run(run: RecordedRun, fmt: ExportFormat, path: Path, force: bool = False) -> Path:
+    """Write ``run`` to ``path`` in ``fmt``; an existing ``path`` is refused unless ``force``.
+
+    The file is written beside the target and renamed over it once whole, so a failed export
+    leaves no half file (and, with ``force``, the old one intact).
+    """
+    path = Path(path)
+    if path.exists() and not force:
+        raise RecordingError(f"{path} already exists; pass --force to replace it, or pick --out")
+    if path.is_dir():
+        raise RecordingError(f"{path} is a folder; pick a file name with --out")
+    if not path.parent.is_dir():
+        raise RecordingError(f"folder {path.parent} does not exist; create it or pick --out")
+    writing = path.with_name(f".{path.name}.writing")
+    try:
+        WRITERS[fmt](run, writing)
+        os.replace(writing, path)
+    except OSError as exc:
+        raise RecordingError(f"cannot write {path}: {exc.strerror or exc}") from None
+    finally:
+        writing.unlink(missing_ok=True)
+    return path
+
+
+def write_csv(run: RecordedRun, path: Path) -> None:
+    """A header of the signal names, then one row per sample (floats as ``repr``)."""
+    columns = signals_of(run)
+    rows = zip(*(column.tolist() for column in columns.values()), strict=True)
+    with path.open("w", newline="") as file:
+        writer = csv.writer(file)
+        writer.writerow(columns)
+        writer.writerows([repr(v) for v in row] for row in rows)
+
+
+def write_parquet(run: RecordedRun, path: Path) -> None:
+    """One column per signal; events, config and properties in the file's metadata."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.table(signals_of(run))
+    texts = (
+        events_json(run),
+        run.config.model_dump_json(),
+        json.dumps(json_safe(run.properties)),
+        json.dumps(json_safe(run.result)),
+    )
+    table = table.replace_schema_metadata(dict(zip(PARQUET_METADATA, texts, strict=True)))
+    pq.write_table(table, path)
+
+
+def write_mat(run: RecordedRun, path: Path) -> None:
+    """MATLAB 5 format: a column per signal, ``events`` a struct, the config as JSON text."""
+    from scipy.io import savemat
+
+    def cells(values: list[str]) -> np.ndarray:
+        array = np.empty((len(values), 1), dtype=object)
+        array[:, 0] = values
+        return array
+
+    events = {
+        "step": np.array([e.step for e in run.events], dtype=np.int64),
+        "time_s": np.array([e.time_s for e in run.events], dtype=float),
+        "kind": cells([str(e.kind) for e in run.events]),
+        "message": cells([e.message for e in run.events]),
+        "data_json": cells([json.dumps(json_safe(dict(e.data))) for e in run.events]),
+    }
+    variables = {
+        **signals_of(run),
+        "events": events,
+        "config_json": run.config.model_dump_json(),
+        "properties_json": json.dumps(json_safe(run.properties)),
+        "result_json": json.dumps(json_safe(run.result)),
+    }
+    with path.open("wb") as file:  # a file object: savemat would add ".mat" to a name
+        savemat(file, variables, oned_as="column", do_compression=True)
+
+
+WRITERS = {
+    ExportFormat.CSV: write_csv,
+    ExportFormat.PARQUET: write_parquet,
+    ExportFormat.MAT: write_mat,
+}
