@@ -122,6 +122,11 @@ def comparison_table(
     for axis in AXES:
         names = dict.fromkeys(name for label in labels for name in runs[label].get(axis, {}))
         for name in names:
+            if not all(
+                isinstance(runs[label].get(axis, {}).get(name), int | float | None)
+                for label in labels
+            ):
+                continue  # not a number (a verdict, a unit): not a row of numbers
             values = [fmt(runs[label].get(axis, {}).get(name)) for label in labels]
             against = [_against(document, label, axis, name) for label in later]
             table.add_row(axis, name, *values, *against)
