@@ -31,3 +31,19 @@ def test_public_api_is_documented():
         if not doc or generated:  # dataclasses get a signature as a docstring by default
             undocumented.append(name)
     assert undocumented == []
+
+
+def test_the_readmes_config_examples_are_valid_configs(tmp_path):
+    """Every ```toml block of the README loads as a config file (what a reader copies works)."""
+    import re
+    from pathlib import Path
+
+    from heli_service import config
+
+    readme = (Path(__file__).parent.parent / "README.md").read_text()
+    blocks = re.findall(r"```toml\n(.*?)```", readme, flags=re.S)
+    assert len(blocks) >= 2
+    for i, block in enumerate(blocks):
+        path = tmp_path / f"example{i}.toml"
+        path.write_text(block)
+        config.load(path)  # a ConfigError names the block's problem
