@@ -371,8 +371,10 @@ def test_steps_sums_only_the_moves_under_way(gaps, transition_s, seed) -> None:
         initial_pitch=rng.uniform(-0.5, 0.5),
         initial_yaw=rng.uniform(-1.0, 1.0),
     )
+    # the sums differ in rounding only: terms up to |step|·dds/T² (~6/T² per rad) cancel
+    scale = 1.0 + 10.0 / transition_s**2
     for t in [rng.uniform(-1.0, times[-1] + transition_s + 1.0) for _ in range(20)] + [*times]:
-        assert tuple(ref.at(t)) == pytest.approx(_superposed(ref, t), rel=1e-12, abs=1e-12)
+        assert tuple(ref.at(t)) == pytest.approx(_superposed(ref, t), rel=1e-12, abs=1e-13 * scale)
 
 
 @pytest.mark.parametrize(
