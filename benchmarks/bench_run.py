@@ -37,6 +37,7 @@ from heli_service import config
 from heli_service.core.controller import (
     AdaptiveController,
     ControllerParams,
+    Variant,
     rbf_centres,
 )
 from heli_service.core.model import HeliParams
@@ -80,6 +81,8 @@ class NaiveController:
         self.k1 = np.array(params.k1)
         self.k2 = np.array(params.k2)
         self.u_max = np.array(params.u_max)
+        if params.variant is Variant.CLASSIC_PPC:
+            raise ValueError("the naive transcription covers ppc and no_ppc only")
         self.reset()
 
     def reset(self) -> None:
@@ -105,14 +108,15 @@ class NaiveController:
         phi, phi_dot, r2, xi, psi = self._transform(e, t)
         limit = 1.0 - p.funnel_margin
         reanchored = np.zeros(2, dtype=bool)
-        if p.global_ppc and np.any(np.abs(psi) >= limit):
+        global_ppc = p.variant is Variant.PPC
+        if global_ppc and np.any(np.abs(psi) >= limit):
             if p.funnel_policy == "reanchor":
                 reanchored = np.abs(psi) >= limit
                 self.funnel_start = np.where(reanchored, t, self.funnel_start)
                 phi, phi_dot, r2, xi, psi = self._transform(e, t)
             psi = np.clip(psi, -limit, limit)
         common = (1.0 + psi**2) / (1.0 - psi**2) ** 2
-        if p.global_ppc:
+        if global_ppc:
             z1 = psi / (1.0 - psi**2)
             rho1 = common * phi * p.vartheta / r2**1.5
             rho2 = common * phi_dot * xi
@@ -456,7 +460,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = config.load()
     assert cfg.run.duration_s == 20.0 and cfg.run.rate_hz == 1000.0
     period = 1.0 / cfg.run.rate_hz
-    params = cfg.controller.build(cfg.run.global_ppc, cfg.run.seed)
+    params = cfg.controller_params()
     started = time.perf_counter()
 
     print(

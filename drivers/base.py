@@ -41,6 +41,11 @@ class VoltageLimits:
             min(max(v_yaw, self.yaw_min), self.yaw_max),
         )
 
+    def symmetric(self) -> tuple[float, float]:
+        """The largest ±range inside the limits per axis [V] (pitch, yaw): what a controller
+        that saturates symmetrically may ask for and always have applied."""
+        return min(-self.pitch_min, self.pitch_max), min(-self.yaw_min, self.yaw_max)
+
 
 #: The real rig's amplifiers (DESIGN §2); the seed's simulation uses ±24 V on both axes.
 RIG_LIMITS = VoltageLimits(-24.0, 24.0, -15.0, 15.0)

@@ -24,7 +24,7 @@ from drivers.calibration import (
 )
 from drivers.quanser import QuanserCard
 from drivers.sim import Realism, VelocitySource
-from heli_service.core.controller import ControllerParams, FunnelPolicy
+from heli_service.core.controller import ClassicFunnel, ControllerParams, FunnelPolicy, Variant
 from heli_service.core.model import HeliParams
 from heli_service.core.reference import Hold, Reference, Sine, Steps
 from heli_service.errors import ConfigError
@@ -221,10 +221,26 @@ class PlantConfig(_Section):
 
 
 _SEED = ControllerParams()
+_CLASSIC = ClassicFunnel()
+
+
+class ClassicConfig(_Section):
+    """``[controller.classic]``: the conventional-PPC baseline (``run.variant = "classic_ppc"``):
+    its funnel ρ(t) = (ρ0 − ρ∞)e^(−l t) + ρ∞ and what a breach of it does."""
+
+    rho0: Positive = _CLASSIC.rho0  #: ρ(0) [rad]; a start with |e(0)| ≥ rho0 is infeasible
+    #: ρ(∞) [rad]; unset: the global funnel's end I(k_m) = √ϑ k_m/√(1 − k_m²)
+    rho_inf: Positive | None = _CLASSIC.rho_inf
+    decay: Positive | None = _CLASSIC.decay  #: l [1/s]; unset: the global ``decay`` λ
+    funnel_policy: FunnelPolicy = _CLASSIC.funnel_policy  #: on a breach |e/ρ| ≥ 1 − margin
+
+    def build(self) -> ClassicFunnel:
+        return ClassicFunnel(**self.model_dump())
 
 
 class ControllerConfig(_Section):
-    """``[controller]``: gains and design choices; ``[controller.model]`` the nominal model."""
+    """``[controller]``: gains and design choices; ``[controller.model]`` the nominal model,
+    ``[controller.classic]`` the conventional-PPC baseline."""
 
     k1: tuple[Positive, Positive] = _SEED.k1
     k2: tuple[Positive, Positive] = _SEED.k2
@@ -240,16 +256,26 @@ class ControllerConfig(_Section):
     nodes: Annotated[int, Field(ge=1, le=4096)] = _SEED.nodes
     rbf_variance: Positive = _SEED.rbf_variance
     rbf_centre_range: Positive = _SEED.rbf_centre_range
-    u_max: tuple[Positive, Positive] = _SEED.u_max
+    #: the saturation the controller designs for, per axis [V]; unset: the plant's limits
+    #: (the largest ±range inside them: :meth:`Config.u_max_v`); never above them
+    u_max: tuple[Positive, Positive] | None = None
     gain_floor: Annotated[float, Field(gt=0, le=1)] = _SEED.gain_floor
     funnel_policy: FunnelPolicy = _SEED.funnel_policy
     funnel_margin: Annotated[float, Field(gt=0, lt=0.5)] = _SEED.funnel_margin
     model: ModelParams = ModelParams()
+    classic: ClassicConfig = ClassicConfig()
 
-    def build(self, global_ppc: bool, seed: int) -> ControllerParams:
-        data = self.model_dump(exclude={"model"})
+    def build(self, variant: Variant, seed: int, u_max: tuple[float, float]) -> ControllerParams:
+        """The law's parameters for ``variant``, RBF seed ``seed`` and saturation ``u_max`` [V]
+        (:meth:`Config.controller_params` takes all three from the whole config)."""
+        data = self.model_dump(exclude={"model", "classic", "u_max"})
         return ControllerParams(
-            **data, global_ppc=global_ppc, rbf_seed=seed, model=self.model.build()
+            **data,
+            u_max=u_max,
+            variant=variant,
+            rbf_seed=seed,
+            model=self.model.build(),
+            classic=self.classic.build(),
         )
 
 
@@ -338,7 +364,7 @@ class RunConfig(_Section):
     duration_s: Annotated[float, Field(gt=0, le=86_400, allow_inf_nan=False)] = 20.0
     rate_hz: Annotated[float, Field(ge=1, le=20_000, allow_inf_nan=False)] = 1000.0
     seed: Annotated[int, Field(ge=0)] = 0
-    global_ppc: bool = True
+    variant: Variant = _SEED.variant  #: ppc (global, the seed) | no_ppc | classic_ppc
     x0: tuple[Finite, Finite, Finite, Finite] = (0.2, 0.2, 0.2, 0.2)
     realtime: bool = False
     #: real time: the loop sleeps to each deadline and busy-waits only this last stretch
@@ -390,6 +416,35 @@ class Config(_Section):
     def realtime(self) -> bool:
         """Paced to the wall clock: asked for (``run.realtime``), and always on hardware."""
         return is_realtime(self.run.realtime, self.plant.kind)
+
+    def u_max_v(self) -> tuple[float, float]:
+        """The saturation the controller designs for, per axis [V]: ``controller.u_max``, or
+        unset the plant's limits (the largest ±range inside ``plant.limits``; the rig's ±24 V
+        / ±15 V on hardware), so the controller never counts on a voltage the driver clips.
+
+        ConfigError when it is unset and the plant's limits hold no ±range on an axis.
+        """
+        if self.controller.u_max is not None:
+            return self.controller.u_max
+        symmetric = self.plant.voltage_limits().symmetric()
+        for axis, magnitude in zip(("pitch", "yaw"), symmetric, strict=True):
+            if magnitude <= 0.0:
+                raise ConfigError(
+                    f"plant.limits.{axis}_v {plant_limit(self, axis)} allows no voltage of one "
+                    "sign, so controller.u_max cannot follow it; set controller.u_max"
+                )
+        return symmetric
+
+    def controller_params(self) -> ControllerParams:
+        """The control law of this run: ``[controller]`` with ``run.variant``, ``run.seed``
+        (the RBF centres) and :meth:`u_max_v`."""
+        return self.controller.build(self.run.variant, self.run.seed, self.u_max_v())
+
+
+def plant_limit(cfg: Config, axis: str) -> str:
+    """``[-15, 15] V``: the plant's voltage limits on ``axis`` (pitch or yaw), for messages."""
+    limits = cfg.plant.voltage_limits()
+    return f"[{getattr(limits, f'{axis}_min'):g}, {getattr(limits, f'{axis}_max'):g}] V"
 
 
 def describe(err: ValidationError, noun: str = "key") -> str:

@@ -23,3 +23,11 @@ class RecordingError(HeliError):
 
 class SafetyTrip(HeliError):
     """The safety supervisor stopped the run (envelope, NaN, deadline budget, abort)."""
+
+
+class Infeasible(HeliError):
+    """The control law cannot start from the plant's state (conventional PPC: |e(0)| ≥ ρ0).
+
+    An outcome of a run, not bad input: the run ends before its first voltage, status
+    ``infeasible``.
+    """

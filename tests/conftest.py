@@ -83,7 +83,7 @@ def paper_ppc() -> RunResult:
 
 @pytest.fixture(scope="session")
 def paper_no_ppc() -> RunResult:
-    return run_experiment(config.load(overrides={"run.global_ppc": False}))
+    return run_experiment(config.load(overrides={"run.variant": "no_ppc"}))
 
 
 @pytest.fixture()

@@ -21,7 +21,7 @@ from rich.table import Table
 from heli_service import config as config_mod
 from heli_service.core.metrics import METRIC_NAMES
 from heli_service.errors import ConfigError
-from heli_service.run.schema import PlantKind
+from heli_service.run.schema import PlantKind, Variant
 
 out = Console(width=None if sys.stdout.isatty() else 160)  # tables stay whole in pipes and logs
 
@@ -147,6 +147,34 @@ SetOpt = Annotated[
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON.")]
+
+
+VariantOpt = Annotated[
+    Variant | None,
+    typer.Option(
+        "--variant",
+        help="Control law: ppc (global PPC, the seed; default), no_ppc (the seed's ablation), "
+        "classic_ppc (conventional PPC, the baseline).",
+    ),
+]
+
+
+PpcOpt = Annotated[
+    bool | None,
+    typer.Option("--ppc/--no-ppc", help="Aliases of --variant ppc / --variant no_ppc."),
+]
+
+
+def chosen_variant(variant: Variant | None, ppc: bool | None) -> Variant | None:
+    """The variant ``--variant`` or its alias ``--ppc/--no-ppc`` names (None: the config's);
+    a ConfigError when the two disagree."""
+    if ppc is None:
+        return variant
+    alias = Variant.PPC if ppc else Variant.NO_PPC
+    if variant is not None and variant is not alias:
+        flag = "--ppc" if ppc else "--no-ppc"
+        raise ConfigError(f"{flag} contradicts --variant {variant}; give one of them")
+    return alias
 
 
 def experiment_config(

@@ -19,12 +19,15 @@ from heli_service.cli.common import (
     JsonOpt,
     PlantOpt,
     PortOpt,
+    PpcOpt,
     RateOpt,
     RealtimeOpt,
     SeedOpt,
     SetOpt,
+    VariantOpt,
     X0Opt,
     YesOpt,
+    chosen_variant,
     confirm_hardware,
     err,
     experiment_config,
@@ -101,9 +104,8 @@ def execute(
 
 
 def run(
-    ppc: Annotated[
-        bool, typer.Option("--ppc/--no-ppc", help="With global PPC (default) or the ablation.")
-    ] = True,
+    variant: VariantOpt = None,
+    ppc: PpcOpt = None,
     duration: DurationOpt = None,
     rate: RateOpt = None,
     config_file: ConfigOpt = None,
@@ -135,7 +137,10 @@ def run(
     ] = DEFAULT_GRPC_PORT,
 ) -> None:
     """Run one experiment (the paper's scenario in simulation by default) and print its metrics."""
-    extra: dict[str, Any] = {"run.global_ppc": ppc}
+    extra: dict[str, Any] = {}
+    law = chosen_variant(variant, ppc)
+    if law is not None:
+        extra["run.variant"] = str(law)
     if no_record:
         extra["recording.enabled"] = False
     cfg = experiment_config(
@@ -172,6 +177,11 @@ def print_result(result: RunResult, as_json: bool) -> None:
     """The end of a run: its metrics table and figures, or the result as JSON."""
     if as_json:
         out.print_json(json.dumps(result.to_json()))
+        return
+    if result.status is Status.INFEASIBLE:  # no sample: a table of metrics would say nothing
+        out.print(f"run {result.info.run_id} — {result.status}: no voltage applied")
+        if result.recording_path:
+            out.print(f"recording: {result.recording_path}")
         return
     out.print(metrics_table(result.metrics, f"run {result.info.run_id} — {result.status}"))
     speed = len(result.samples) / result.wall_s if result.wall_s > 0 else float("inf")
@@ -224,5 +234,8 @@ def finish(result: RunResult) -> None:
         return
     if result.status is Status.INTERRUPTED:
         raise typer.Exit(EXIT_INTERRUPTED)
+    if result.status is Status.INFEASIBLE:  # the reason says why, naming the key
+        say_error(result.reason)
+        raise typer.Exit(EXIT_RUN_FAILED)
     say_error(f"run ended: {result.status}: {result.reason}")
     raise typer.Exit(EXIT_RUN_FAILED)

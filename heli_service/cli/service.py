@@ -241,7 +241,7 @@ def cmd(
     op: Annotated[str, typer.Argument(help=" | ".join(OPS))],
     body: Annotated[str | None, typer.Option(help="JSON request body.")] = None,
     duration: DurationOpt = None,
-    variant: Annotated[str | None, typer.Option(help="start: ppc or no_ppc.")] = None,
+    variant: Annotated[str | None, typer.Option(help="start: ppc, no_ppc or classic_ppc.")] = None,
     x0: X0Opt = None,
     rig: RigOpt = None,
     connect: ConnectOpt = DEFAULT_ENDPOINT,

@@ -20,6 +20,7 @@ from rich.table import Table
 
 from heli_service import config as config_mod
 from heli_service.cli.common import (
+    EXIT_RUN_FAILED,
     ConfigOpt,
     DurationOpt,
     JsonOpt,
@@ -31,12 +32,13 @@ from heli_service.cli.common import (
     fmt,
     metrics_table,
     out,
+    say_error,
 )
 from heli_service.cli.run import execute, finish
 from heli_service.core.metrics import METRIC_NAMES
 from heli_service.errors import ConfigError
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, open_native, serve_web
-from heli_service.run.schema import Status
+from heli_service.run.schema import Status, Variant
 
 if TYPE_CHECKING:  # the record modules load rerun and matplotlib: only when a command needs them
     from heli_service.record.compare import ComparisonWriter
@@ -96,10 +98,18 @@ def view(
 
 
 def comparison_table(document: dict[str, Any]) -> Table:
-    """Metrics of every run side by side, with each run's ratio to the first."""
+    """Metrics of every run side by side, with each run's ratio to the first; a variant that
+    could not start is named under the table."""
     runs = document["runs"]
     labels = list(runs)
-    table = Table(title=f"comparison: {' vs '.join(labels)}", title_justify="left")
+    infeasible = document.get("infeasible", {})
+    caption = "; ".join(f"{label}: infeasible ({why})" for label, why in infeasible.items())
+    table = Table(
+        title=f"comparison: {' vs '.join(labels)}",
+        title_justify="left",
+        caption=caption or None,
+        caption_justify="left",
+    )
     table.add_column("axis")
     table.add_column("metric")
     for label in labels:
@@ -118,7 +128,11 @@ def comparison_table(document: dict[str, Any]) -> Table:
 def compare(
     recordings: Annotated[
         list[Path] | None,
-        typer.Argument(help="Recordings to compare; none: run with and without global PPC now."),
+        typer.Argument(help="Recordings to compare; none: run the variants now."),
+    ] = None,
+    variants: Annotated[
+        str | None,
+        typer.Option(help="Comma-separated variants to run now (default: ppc,no_ppc,classic_ppc)."),
     ] = None,
     labels: Annotated[
         str | None, typer.Option(help="Comma-separated labels, one per run (default: variants).")
@@ -139,23 +153,28 @@ def compare(
     set_: SetOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Compare runs with and without global PPC: one recording, a figure, metrics side by side."""
+    """Compare the variants on identical conditions (or recorded runs): one recording, a
+    figure, metrics side by side."""
     from heli_service.record import compare as cmp
 
     label_list = [x.strip() for x in labels.split(",")] if labels else None
+    infeasible: dict[str, str] = {}
     if recordings:
-        if any(v is not None for v in (duration, rate, config_file, x0, seed)) or set_:
+        given = (duration, rate, config_file, x0, seed, variants)
+        if any(v is not None for v in given) or set_:
             raise ConfigError(
-                "run options (--duration, --config, …) apply only when no recordings are given"
+                "run options (--variants, --duration, --config, …) apply only when no "
+                "recordings are given"
             )
         runs = cmp.load_recordings(recordings, label_list)
         outputs = Outputs.checked(record, figure, metrics, config_mod.RecordingConfig().dir)
     else:
         cfg = experiment_config(config_file, set_, duration=duration, rate=rate, x0=x0, seed=seed)
-        names = labels_now(label_list)
+        chosen = parse_variants(variants)
+        names = labels_now(label_list, chosen)
         outputs = Outputs.checked(record, figure, metrics, cfg.recording.dir)
-        runs = runs_made_now(cfg, names, show_progress=not as_json)
-    document = outputs.write(runs)
+        runs, infeasible = runs_made_now(cfg, names, chosen, show_progress=not as_json)
+    document = outputs.write(runs, infeasible)
     if as_json:
         out.print_json(json.dumps({**document, **outputs.paths()}))
         return
@@ -164,31 +183,55 @@ def compare(
         out.print(f"{name}: {path}")
 
 
-def labels_now(labels: list[str] | None) -> list[str]:
-    """The labels of the two runs made now (``ppc``, ``no_ppc`` unless given)."""
+def parse_variants(text: str | None) -> list[Variant]:
+    """``--variants ppc,classic_ppc`` → the variants in that order (None: all three)."""
+    if text is None:
+        return list(Variant)
+    names = [name.strip() for name in text.split(",")]
+    known = ", ".join(Variant)
+    for name in names:
+        if name not in set(Variant):
+            raise ConfigError(f"--variants: unknown variant {name!r}; use some of: {known}")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"--variants names a variant twice: {text}")
+    return [Variant(name) for name in names]
+
+
+def labels_now(labels: list[str] | None, variants: list[Variant]) -> list[str]:
+    """The labels of the runs made now: one per variant (the variants' names unless given)."""
     from heli_service.record import compare as cmp
 
-    if labels is not None and len(labels) != 2:
-        raise ConfigError("--labels needs two labels when the runs are made now (ppc, no_ppc)")
-    names = labels or ["ppc", "no_ppc"]
+    if labels is not None and len(labels) != len(variants):
+        raise ConfigError(
+            f"--labels needs {len(variants)} labels when the runs are made now, one per variant "
+            f"({', '.join(variants)})"
+        )
+    names = labels or [str(variant) for variant in variants]
     for name in names:
         cmp.check_label(name)
     return names
 
 
 def runs_made_now(
-    cfg: config_mod.Config, labels: list[str], show_progress: bool
-) -> list[RecordedRun]:
-    """Run ``cfg`` with and without global PPC (unrecorded); a failed run ends the command."""
+    cfg: config_mod.Config, labels: list[str], variants: list[Variant], show_progress: bool
+) -> tuple[list[RecordedRun], dict[str, str]]:
+    """Run ``cfg`` once per variant (unrecorded): the runs, and label → reason of the variants
+    that could not start (infeasible). Any other failed run, or no run at all, ends the command."""
     from heli_service.record import compare as cmp
 
-    runs = []
-    for label, variant in zip(labels, cmp.same_conditions(cfg), strict=True):
+    runs, infeasible = [], {}
+    for label, variant in zip(labels, cmp.same_conditions(cfg, variants), strict=True):
         result = execute(variant, record=None, show_progress=show_progress, recording=False)
+        if result.status is Status.INFEASIBLE:
+            infeasible[label] = result.reason
+            continue
         if result.status is not Status.COMPLETED:
             finish(result)
         runs.append(cmp.from_result(result, label))
-    return runs
+    if not runs:
+        say_error("; ".join(infeasible.values()))
+        raise typer.Exit(EXIT_RUN_FAILED)
+    return runs, infeasible
 
 
 @dataclass
@@ -217,12 +260,15 @@ class Outputs:
             check_writable(metrics, "--metrics")
         return cls(recording, figure, metrics)
 
-    def write(self, runs: list[RecordedRun]) -> dict[str, Any]:
-        """Write the recording, the figure and the metrics of ``runs``; the metrics document."""
+    def write(
+        self, runs: list[RecordedRun], infeasible: dict[str, str] | None = None
+    ) -> dict[str, Any]:
+        """Write the recording, the figure and the metrics of ``runs`` (the variants in
+        ``infeasible`` only in the metrics); the metrics document."""
         from heli_service.record import compare as cmp
         from heli_service.record.figure import write_figure
 
-        document = cmp.metrics_document(runs)
+        document = cmp.metrics_document(runs, infeasible)
         self.recording.write(runs)
         write_figure(
             self.figure, runs, title=cmp.figure_title(runs), settle_s=runs[0].config.run.settle_s

@@ -16,12 +16,20 @@ Choices the seed leaves open (DESIGN §2), each a field of :class:`ControllerPar
   axis (and resets its τ filter to the new α), ``clamp`` saturates Ψ, ``abort`` asks for a safe
   stop. Re-anchoring falls back to clamping if even φ = 1 cannot bring |Ψ| under the margin
   (|e| ≳ 30 rad).
+
+Three variants of the law (:class:`Variant`, DESIGN §2): ``ppc`` the global law above,
+``no_ppc`` the seed's ablation (z1 = e, ρ1 = 1, ρ2 = 0; the global bound still computed for
+comparison), ``classic_ppc`` conventional PPC (:func:`~heli_service.core.ppc.classic_transform`
+in the funnel ρ(t) of :class:`ClassicFunnel`, its own breach policy, ``abort`` by default, and
+no start from |e(0)| ≥ ρ0: :meth:`AdaptiveController.start_violations`). Everything else (α,
+the DSC filter, the NN, adaptation, saturation) is the same for the three.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import StrEnum
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -32,6 +40,32 @@ from heli_service.core.reference import RefSample
 
 FunnelPolicy = Literal["reanchor", "clamp", "abort"]
 NN_INPUTS = 10
+
+
+class Variant(StrEnum):
+    """The control law: global PPC (the seed), its ablation, or conventional PPC.
+
+    Re-exported by :mod:`heli_service.run.schema`, the vocabulary of a run.
+    """
+
+    PPC = "ppc"  #: global prescribed performance (seed §2.3)
+    NO_PPC = "no_ppc"  #: the seed's ablation: z1 = e, ρ1 = 1, ρ2 = 0
+    CLASSIC_PPC = "classic_ppc"  #: conventional (semi-global) PPC, Bechlioulis & Rovithakis
+
+
+@dataclass(frozen=True, slots=True)
+class ClassicFunnel:
+    """The conventional-PPC funnel ρ(t) = (ρ0 − ρ∞)e^(−l t) + ρ∞ and what a breach does.
+
+    The defaults match the global funnel's end and speed (DESIGN §2): unset ``rho_inf`` is
+    I(k_m) = √ϑ k_m/√(1 − k_m²) and unset ``decay`` is λ, from :class:`ControllerParams`.
+    """
+
+    rho0: float = 0.5  #: ρ(0) [rad]; a start with |e(0)| ≥ ρ0 is infeasible
+    rho_inf: float | None = None  #: ρ(∞) [rad]; None: I(k_m), the global funnel's end
+    decay: float | None = None  #: l [1/s]; None: the global law's λ
+    #: |ẽ| ≥ 1 − funnel_margin later on: this law has no global property to fall back on
+    funnel_policy: FunnelPolicy = "abort"
 
 
 @dataclass(frozen=True, slots=True)
@@ -55,10 +89,28 @@ class ControllerParams:
     rbf_seed: int = 0  #: seed of the centre draw
     u_max: tuple[float, float] = (24.0, 24.0)  #: saturation the controller designs for [V]
     gain_floor: float = 0.05  #: lower bound of the secant slope H
-    global_ppc: bool = True  #: False = the ablation: z1 = e, ρ1 = 1, ρ2 = 0
-    funnel_policy: FunnelPolicy = "reanchor"
-    funnel_margin: float = 1e-3  #: |Ψ| ≥ 1 − margin counts as reaching the funnel
+    variant: Variant = Variant.PPC  #: which law (see :class:`Variant`)
+    funnel_policy: FunnelPolicy = "reanchor"  #: the global law's (``classic`` has its own)
+    funnel_margin: float = 1e-3  #: |Ψ| (or |ẽ|) ≥ 1 − margin counts as reaching the funnel
     model: HeliParams = field(default_factory=HeliParams)  #: the controller's nominal model
+    classic: ClassicFunnel = field(default_factory=ClassicFunnel)  #: the ``classic_ppc`` funnel
+
+    def classic_funnel(self) -> tuple[float, float, float]:
+        """The conventional funnel's (ρ0 [rad], ρ∞ [rad], l [1/s]), unset values derived."""
+        c = self.classic
+        rho_inf = (
+            c.rho_inf if c.rho_inf is not None else ppc.bound_from_omega(self.k_m, self.vartheta)
+        )
+        return c.rho0, rho_inf, c.decay if c.decay is not None else self.decay
+
+    @property
+    def active_funnel_policy(self) -> FunnelPolicy:
+        """The funnel policy of this variant's law."""
+        return (
+            self.classic.funnel_policy
+            if self.variant is Variant.CLASSIC_PPC
+            else self.funnel_policy
+        )
 
 
 def rbf_centres(params: ControllerParams) -> np.ndarray:
@@ -87,9 +139,9 @@ class ControlOutput(NamedTuple):
     u_yaw: float
     e_pitch: float  #: tracking error x1 − x_d [rad]
     e_yaw: float
-    bound_pitch: float  #: funnel half-width I(ω) [rad] (∞ at a funnel start)
+    bound_pitch: float  #: funnel half-width I(ω) [rad] (∞ at a funnel start); classic: ρ(t)
     bound_yaw: float
-    psi_pitch: float  #: Ψ (|Ψ| < 1 inside the funnel)
+    psi_pitch: float  #: Ψ (|Ψ| < 1 inside the funnel); classic: ẽ = e/ρ
     psi_yaw: float
     weight_norm: float  #: ‖Ŵ‖_F after this sample's update
     xi_hat_pitch: float  #: Ξ̂ after this sample's update
@@ -153,6 +205,8 @@ class AdaptiveController:
         self._w_gain = period_s * params.gamma_w
         self._xi_shrink = 1.0 - period_s * params.psi_xi * params.sigma_xi
         self._xi_gain = period_s * params.psi_xi
+        self._classic = params.classic_funnel()
+        self._policy = params.active_funnel_policy
         self.reset()
 
     def reset(self) -> None:
@@ -164,15 +218,33 @@ class AdaptiveController:
         self.v_prev = [0.0, 0.0]
         self.funnel_start_s = [0.0, 0.0]
 
+    def start_violations(self, e_pitch: float, e_yaw: float) -> tuple[tuple[str, float], ...]:
+        """The axes whose initial error [rad] this law cannot start from, with |e(0)| [rad].
+
+        Conventional PPC needs |e(0)| < ρ0 (the funnel at t = 0) on both axes; the global law
+        and the ablation start from anywhere (empty). Called before the first control.
+        """
+        if self.params.variant is not Variant.CLASSIC_PPC:
+            return ()
+        rho0 = self._classic[0]
+        return tuple(
+            (axis, abs(e)) for axis, e in zip(AXES, (e_pitch, e_yaw), strict=True) if abs(e) >= rho0
+        )
+
     # -- one axis of the error transformation ---------------------------------------------
     def _surface(
         self, axis: int, t: float, e: float
     ) -> tuple[float, float, float, float, float, FunnelEvent | None]:
-        """z1, ρ1, ρ2, Ψ, I(ω) for one axis, applying the funnel policy when needed."""
+        """z1, ρ1, ρ2, Ψ, I(ω) for one axis, applying the funnel policy when needed.
+
+        For ``classic_ppc`` the last two are ẽ and ρ(t) (:meth:`_classic_surface`).
+        """
         p = self.params
+        if p.variant is Variant.CLASSIC_PPC:
+            return self._classic_surface(axis, t, e)
         phi, phi_dot = ppc.scale(t - self.funnel_start_s[axis], p.k_m, p.decay)
         tr = ppc.transform(e, phi, phi_dot, p.vartheta)
-        if not p.global_ppc:
+        if p.variant is Variant.NO_PPC:
             return e, 1.0, 0.0, tr.psi, ppc.bound_from_omega(1.0 / phi, p.vartheta), None
         event = None
         limit = 1.0 - p.funnel_margin
@@ -201,6 +273,35 @@ class AdaptiveController:
                     common * phi_dot * tr.xi,
                 )
         return tr.eta, tr.rho1, tr.rho2, tr.psi, ppc.bound_from_omega(1.0 / phi, p.vartheta), event
+
+    def _classic_surface(
+        self, axis: int, t: float, e: float
+    ) -> tuple[float, float, float, float, float, FunnelEvent | None]:
+        """z1, ρ1, ρ2, ẽ, ρ(t) of conventional PPC for one axis, with its breach policy.
+
+        A re-anchor restarts ρ at ρ0, which holds the error only if |e| < ρ0: otherwise it
+        falls back to clamping, as the global law does.
+        """
+        rho0, rho_inf, decay = self._classic
+        rho, rho_dot = ppc.classic_funnel(t - self.funnel_start_s[axis], rho0, rho_inf, decay)
+        tr = ppc.classic_transform(e, rho, rho_dot)
+        limit = 1.0 - self.params.funnel_margin
+        if abs(tr.ratio) < limit:
+            return tr.z1, tr.rho1, tr.rho2, tr.ratio, rho, None
+        action: str = self._policy
+        ratio_reached = tr.ratio
+        if action == "reanchor":
+            self.funnel_start_s[axis] = t
+            rho, rho_dot = ppc.classic_funnel(0.0, rho0, rho_inf, decay)
+            tr = ppc.classic_transform(e, rho, rho_dot)
+            if self.tau is not None:
+                self.tau[axis] = math.nan  # re-seeded from the new α in step
+            if abs(tr.ratio) >= limit:
+                action = "reanchor+clamp"
+        if abs(tr.ratio) >= limit:  # clamp ẽ at ±limit: the transform at e = ±limit·ρ
+            tr = ppc.classic_transform(math.copysign(limit * rho, tr.ratio), rho, rho_dot)
+        event = FunnelEvent(AXES[axis], t, ratio_reached, e, action)
+        return tr.z1, tr.rho1, tr.rho2, tr.ratio, rho, event
 
     def step(
         self,
@@ -293,7 +394,7 @@ class AdaptiveController:
         events: tuple[FunnelEvent, ...] = ()
         if ev_p is not None or ev_y is not None:
             events = tuple(ev for ev in (ev_p, ev_y) if ev is not None)
-        abort = p.funnel_policy == "abort" and bool(events)
+        abort = self._policy == "abort" and bool(events)
         return ControlOutput(
             v_p,
             v_y,

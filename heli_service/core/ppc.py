@@ -1,8 +1,10 @@
-"""Global prescribed performance (seed §2.3, eqs. 21-34, typos corrected as in DESIGN §2).
+"""Prescribed performance: the global law (seed §2.3, eqs. 21-34, typos corrected as in
+DESIGN §2) and the conventional baseline it is compared with (DESIGN §2).
 
-Scalar functions of one axis; times in s, errors in rad. The funnel is ``−I(ω) < e < I(ω)``
-with ``I = ∞`` at the funnel's start, so any initial error is inside: that is the "global"
-property. ``vartheta`` (ϑ) has units of rad².
+Scalar functions of one axis; times in s, errors in rad. The global funnel is
+``−I(ω) < e < I(ω)`` with ``I = ∞`` at the funnel's start, so any initial error is inside:
+that is the "global" property. ``vartheta`` (ϑ) has units of rad². The conventional funnel
+``−ρ(t) < e < ρ(t)`` is finite from the start: an error outside ρ(0) cannot be started from.
 """
 
 from __future__ import annotations
@@ -73,3 +75,42 @@ def transform(e: float, phi: float, phi_dot: float, vartheta: float) -> Transfor
         rho1=common * phi * vartheta / (r2 * r),
         rho2=common * phi_dot * xi,
     )
+
+
+# -- Conventional (semi-global) PPC: the baseline the "global" claim is made against -----------
+# Bechlioulis & Rovithakis (2008), DESIGN §2: a finite funnel the error must start inside.
+
+
+def classic_funnel(t: float, rho0: float, rho_inf: float, decay: float) -> tuple[float, float]:
+    """The conventional funnel ρ(t) = (ρ0 − ρ∞)e^(−l t) + ρ∞ [rad] and ρ̇(t) [rad/s].
+
+    ``t`` [s] is the time since the funnel started, ``rho0`` = ρ(0) and ``rho_inf`` = ρ(∞)
+    [rad], both > 0, and ``decay`` is l [1/s]. ρ stays between ρ0 and ρ∞, so it is positive.
+    """
+    a = (rho0 - rho_inf) * math.exp(-decay * t)
+    return a + rho_inf, -decay * a
+
+
+class ClassicTransform(NamedTuple):
+    """The conventional error transformation of one axis at one instant."""
+
+    ratio: float  #: ẽ = e/ρ, the normalised error; inside the funnel iff |ẽ| < 1
+    z1: float  #: atanh ẽ = ½ ln((1 + ẽ)/(1 − ẽ)), the transformed error
+    rho1: float  #: ∂z1/∂e = 1/(ρ(1 − ẽ²)) [1/rad]
+    rho2: float  #: ∂z1/∂t at fixed e = −ẽ ρ̇/(ρ(1 − ẽ²)) [1/s]
+
+
+def classic_transform(e: float, rho: float, rho_dot: float) -> ClassicTransform:
+    """Conventional PPC transformation of the error ``e`` [rad] in the funnel ``rho`` [rad]
+    shrinking at ``rho_dot`` [rad/s], so that ż1 = ρ1 ė + ρ2.
+
+    Valid for |ẽ| < 1; at |ẽ| ≥ 1 (the error reached or left the funnel) z1, ρ1 and ρ2 are
+    ±∞ and the caller's funnel policy decides what to do.
+    """
+    ratio = e / rho
+    gap = (1.0 - ratio) * (1.0 + ratio)  # 1 − ẽ², without the cancellation near |ẽ| = 1
+    if gap <= 0.0:
+        inf = math.copysign(math.inf, ratio)
+        return ClassicTransform(ratio, inf, math.inf, -ratio * rho_dot * math.inf)
+    scale = 1.0 / (rho * gap)
+    return ClassicTransform(ratio, math.atanh(ratio), scale, -ratio * rho_dot * scale)

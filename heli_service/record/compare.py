@@ -1,4 +1,5 @@
-"""Comparing runs: with vs without global PPC, re-run on identical conditions or read back.
+"""Comparing runs: the variants (global PPC, its ablation, conventional PPC) re-run on identical
+conditions, or runs read back.
 
 A comparison is a list of :class:`~heli_service.record.readback.RecordedRun` (label, samples,
 events, recording properties, typed config, metrics), made either from fresh
@@ -14,7 +15,7 @@ from __future__ import annotations
 import json
 import re
 import uuid
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -45,6 +46,7 @@ from heli_service.record.writer import (
     send_styles,
 )
 from heli_service.run.result import RunResult, json_safe
+from heli_service.run.schema import Variant
 
 LABEL_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
 
@@ -183,8 +185,11 @@ def _send_run(rec, run: RecordedRun, index: int) -> None:
         send_event(rec, event, root)
 
 
-def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
-    """``{"runs": {label: {"pitch": {...}, "yaw": {...}}}, "ratios": ...}`` (ratios to the first)."""
+def metrics_document(
+    runs: Sequence[RecordedRun], infeasible: Mapping[str, str] | None = None
+) -> dict[str, Any]:
+    """``{"runs": {label: {"pitch": {...}, "yaw": {...}}}, "ratios": ...}`` (ratios to the first);
+    ``infeasible`` (label → reason: variants that could not start) adds ``"infeasible"``."""
     first = runs[0]
     ratios = {
         run.label: {
@@ -196,13 +201,14 @@ def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
         }
         for run in runs[1:]
     }
-    return json_safe(
-        {
-            "runs": {run.label: run.metrics for run in runs},
-            "ratios_to": first.label,
-            "ratios": ratios,
-        }
-    )
+    document = {
+        "runs": {run.label: run.metrics for run in runs},
+        "ratios_to": first.label,
+        "ratios": ratios,
+    }
+    if infeasible:
+        document["infeasible"] = dict(infeasible)
+    return json_safe(document)
 
 
 def ratio(value: float, reference: float) -> float:
@@ -212,9 +218,9 @@ def ratio(value: float, reference: float) -> float:
     return value / reference
 
 
-def same_conditions(cfg: Config) -> list[Config]:
-    """The two variants of ``cfg``: identical but for ``run.global_ppc``."""
+def same_conditions(cfg: Config, variants: Sequence[Variant] = tuple(Variant)) -> list[Config]:
+    """``cfg`` once per variant (default all three): identical but for ``run.variant``."""
     return [
-        cfg.model_copy(update={"run": cfg.run.model_copy(update={"global_ppc": g})})
-        for g in (True, False)
+        cfg.model_copy(update={"run": cfg.run.model_copy(update={"variant": variant})})
+        for variant in variants
     ]

@@ -39,7 +39,7 @@ from heli_service.record.contract import (
 )
 from heli_service.record.writer import whole_length
 from heli_service.run.result import Event, metrics_of
-from heli_service.run.schema import COLUMN, WIDTH, EventKind
+from heli_service.run.schema import COLUMN, WIDTH, EventKind, Variant
 
 SCALARS = "Scalars:scalars"
 TEXT = "TextLog:text"
@@ -179,9 +179,22 @@ def run_from_chunks(path: Path, chunks: list, prefix: str = "") -> RecordedRun:
 def _config(path: Path, props: dict[str, Any]) -> Config:
     """The run's config, validated from its ``config_json`` property."""
     try:
-        return config_mod.validate(json.loads(props["config_json"]), source="config_json")
+        data = upgraded_config(json.loads(props["config_json"]))
+        return config_mod.validate(data, source="config_json")
     except (KeyError, json.JSONDecodeError, ConfigError) as exc:
         raise RecordingError(f"{path} holds no valid run config ({exc})") from None
+
+
+def upgraded_config(data: Any) -> Any:
+    """A recorded config in today's keys: ``run.global_ppc`` true/false (recordings made before
+    the three variants) is ``run.variant`` ppc/no_ppc."""
+    run = data.get("run") if isinstance(data, dict) else None
+    if not isinstance(run, dict) or "global_ppc" not in run:
+        return data
+    run = dict(run)
+    global_ppc = run.pop("global_ppc")
+    run.setdefault("variant", str(Variant.PPC if global_ppc else Variant.NO_PPC))
+    return {**data, "run": run}
 
 
 def _scalars(batch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

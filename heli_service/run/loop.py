@@ -25,7 +25,8 @@ from drivers.base import Driver
 from heli_service.config import Config
 from heli_service.core.controller import AdaptiveController, ControlOutput
 from heli_service.core.model import AXES
-from heli_service.errors import DriverError, SafetyTrip
+from heli_service.core.reference import RefSample
+from heli_service.errors import DriverError, Infeasible, SafetyTrip
 from heli_service.run.plant import open_plant
 from heli_service.run.realtime import Pacer, realtime_thread
 from heli_service.run.result import (
@@ -37,7 +38,7 @@ from heli_service.run.result import (
     run_stopped,
 )
 from heli_service.run.safety import Supervisor, check_start
-from heli_service.run.schema import COLUMN, WIDTH, EventKind, Status, sample_row
+from heli_service.run.schema import COLUMN, WIDTH, EventKind, Status, Variant, sample_row
 
 REALTIME_SWITCH_INTERVAL_S = 100e-6
 #: a sample's work after its deadline (wake-up lateness + compute, p99 on a 2-vCPU VM) [s]
@@ -276,9 +277,7 @@ class _Run:
     def samples(self, pacer: Pacer, progress: Callable[[int, int], None] | None) -> None:
         """Take every sample until the end, a stop or an e-stop (exceptions end it too)."""
         cfg, driver, control, rows = self.cfg, self.driver, self.control, self.rows
-        controller = AdaptiveController(
-            cfg.controller.build(cfg.run.global_ppc, cfg.run.seed), pacer.period_s
-        )
+        controller = AdaptiveController(cfg.controller_params(), pacer.period_s)
         reference = cfg.reference.build()
         check_measurement = self.supervisor.check_measurement
         saturation, feeder = self.saturation.check, self.feeder.after
@@ -307,6 +306,7 @@ class _Run:
             m = driver.read()
             if t0 is None:
                 t0 = m.time_s
+                self._check_feasible(controller, m.pitch, m.yaw, reference.at(0.0))
             t = m.time_s - t0
             check_measurement(m.pitch, m.yaw, m.pitch_rate, m.yaw_rate)
             ref = reference.at(t)
@@ -335,6 +335,19 @@ class _Run:
             if progress is not None and done % progress_every == 0:
                 progress(done, total)
 
+    def _check_feasible(
+        self, controller: AdaptiveController, pitch: float, yaw: float, ref: RefSample
+    ) -> None:
+        """Infeasible if the law cannot start from the first measurement (before any voltage)."""
+        outside = controller.start_violations(pitch - ref.pitch, yaw - ref.yaw)
+        if outside:
+            rho0 = controller.params.classic_funnel()[0]
+            where = " and ".join(f"on {axis} is {error:.3f} rad" for axis, error in outside)
+            raise Infeasible(
+                f"{self.cfg.run.variant} cannot start: |e(0)| {where} ≥ rho0 = {rho0:.3f} rad "
+                "(controller.classic.rho0)"
+            )
+
     def _stop_requested(self) -> bool:
         """A stop was asked: True for an e-stop (this sample is still logged, at 0 V)."""
         if self.control.estopped:
@@ -348,20 +361,23 @@ class _Run:
 
     def _funnel(self, step: int, out: ControlOutput) -> None:
         """Log the sample's funnel events; SafetyTrip when the policy says abort."""
+        classic = self.cfg.run.variant is Variant.CLASSIC_PPC
+        closeness = "e/ρ" if classic else "Ψ"
         for ev in out.events:
             self.log.emit(
                 step,
                 ev.time_s,
                 EventKind.FUNNEL,
-                f"{ev.axis} reached the funnel (Ψ={ev.psi:+.4f}, e={ev.error_rad:+.3f} rad): "
-                f"{ev.action}",
+                f"{ev.axis} reached the funnel ({closeness}={ev.psi:+.4f}, "
+                f"e={ev.error_rad:+.3f} rad): {ev.action}",
                 axis=ev.axis,
                 psi=ev.psi,
                 error_rad=ev.error_rad,
                 action=ev.action,
             )
         if out.abort:
-            raise SafetyTrip("funnel reached with funnel_policy = abort")
+            key = "controller.classic.funnel_policy" if classic else "controller.funnel_policy"
+            raise SafetyTrip(f"funnel reached with {key} = abort")
 
     def ended(self, status: Status, reason: str, fault: str = "", **data: Any) -> None:
         """The run ended by an exception: its status, and a fault event when there is one."""
@@ -478,6 +494,8 @@ def run_experiment(
     try:
         with _paced(cfg, run.log, notice) as pacer:
             run.samples(pacer, progress)
+    except Infeasible as exc:  # an outcome, not a fault: nothing was applied
+        run.ended(Status.INFEASIBLE, str(exc))
     except SafetyTrip as trip:
         run.ended(Status.TRIPPED, str(trip), f"safety stop: {trip}")
     except DriverError as exc:

@@ -166,7 +166,7 @@ def run_stopped(
 def new_run_info(cfg: Config, plant_kind: str) -> RunInfo:
     """A readable, unique, time-sortable run id: ``20261213T080102Z-ppc-3fa2c1``."""
     now = datetime.now(UTC)
-    variant = Variant.of(cfg.run.global_ppc)
+    variant = cfg.run.variant
     run_id = f"{now:%Y%m%dT%H%M%SZ}-{variant}-{uuid.uuid4().hex[:6]}"
     return RunInfo(run_id, now, variant, plant_kind, cfg)
 

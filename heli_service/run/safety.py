@@ -7,7 +7,7 @@ from collections import deque
 from collections.abc import Callable
 
 from drivers.base import RIG_LIMITS, RIG_PITCH_LIMIT_RAD, VoltageLimits
-from heli_service.config import Config, ReferenceConfig
+from heli_service.config import Config, ReferenceConfig, plant_limit
 from heli_service.errors import ConfigError, SafetyTrip
 
 MAX_SAMPLES = 3_600_000  # 1 h at 1 kHz: the in-memory result stays below ~0.7 GB
@@ -24,6 +24,7 @@ def check_start(cfg: Config) -> None:
     :func:`~heli_service.run.plant.open_plant` builds it, right after this check.
     """
     check_ceilings(cfg)
+    check_u_max(cfg)
     pitch, yaw = cfg.run.x0[0], cfg.run.x0[1]
     s = cfg.safety
     if cfg.plant.kind.hardware:
@@ -74,6 +75,21 @@ def check_ceilings(cfg: Config) -> None:
         )
 
 
+def check_u_max(cfg: Config) -> None:
+    """Refuse a ``controller.u_max`` above the plant's limit on an axis: the controller would
+    design for voltages the driver clips (unset, it follows the plant: :meth:`Config.u_max_v`)."""
+    u_max = cfg.u_max_v()
+    for axis, asked, allowed in zip(
+        ("pitch", "yaw"), u_max, cfg.plant.voltage_limits().symmetric(), strict=True
+    ):
+        if asked > allowed:
+            raise ConfigError(
+                f"controller.u_max on {axis} is {asked:g} V, above the plant's limit of "
+                f"±{allowed:g} V (plant.limits.{axis}_v {plant_limit(cfg, axis)}); lower it, "
+                "or leave it unset to follow the plant"
+            )
+
+
 def _within(inner: VoltageLimits, outer: VoltageLimits) -> bool:
     return (
         outer.pitch_min <= inner.pitch_min
@@ -91,7 +107,7 @@ _TIGHTEN_ONLY: dict[str, tuple[Callable[[Config], tuple[float, ...]], bool]] = {
     "safety.yaw_limit_rad": (lambda c: (c.safety.yaw_limit_rad,), False),
     "safety.deadline_miss_budget": (lambda c: (c.safety.deadline_miss_budget,), False),
     "safety.deadline_miss_window_s": (lambda c: (c.safety.deadline_miss_window_s,), True),
-    "controller.u_max": (lambda c: tuple(c.controller.u_max), False),
+    "controller.u_max": (lambda c: c.u_max_v(), False),
     "plant.limits.pitch_v": (
         lambda c: (-c.plant.voltage_limits().pitch_min, c.plant.voltage_limits().pitch_max),
         False,
@@ -128,6 +144,8 @@ def _shown(key: str, cfg: Config) -> str:
         limits = cfg.plant.voltage_limits()
         axis = name.removesuffix("_v")
         return f"[{getattr(limits, f'{axis}_min'):g}, {getattr(limits, f'{axis}_max'):g}]"
+    if key == "controller.u_max":
+        return f"{list(cfg.u_max_v())}"  # unset: the plant's, as the run would use it
     value = getattr(getattr(cfg, section), name)
     return f"{list(value)}" if isinstance(value, tuple) else f"{value:g}"
 

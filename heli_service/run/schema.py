@@ -1,5 +1,6 @@
 """The vocabulary of a run, each word defined once: its signal table, the plants it can run
-on, the variants, the kinds of event and how a run can end.
+on, the variants (the control law's own :class:`Variant`, named here), the kinds of event and
+how a run can end.
 
 Each control sample is one row of floats in the column order of :data:`SIGNALS`; the loop,
 the telemetry layout, the recording contract and the readers all derive from it. Units: s,
@@ -9,6 +10,21 @@ rad, rad/s, V. Axis names are suffixes: ``_pitch`` (θ) and ``_yaw`` (φ).
 from __future__ import annotations
 
 from enum import StrEnum
+
+from heli_service.core.controller import Variant
+
+__all__ = [  # Variant is the control law's (core), named here with the rest of a run's words
+    "COLUMN",
+    "NAMES",
+    "SIGNALS",
+    "WIDTH",
+    "EventKind",
+    "PlantKind",
+    "Status",
+    "Variant",
+    "is_realtime",
+    "sample_row",
+]
 
 SIGNALS: tuple[tuple[str, str], ...] = (
     ("step", "sample index"),
@@ -21,7 +37,7 @@ SIGNALS: tuple[tuple[str, str], ...] = (
     ("yaw_ref", "rad"),
     ("e_pitch", "rad"),
     ("e_yaw", "rad"),
-    ("bound_pitch", "rad, funnel half-width I(ω); inf at a funnel start"),
+    ("bound_pitch", "rad, funnel half-width I(ω) (classic_ppc: ρ(t)); inf at a funnel start"),
     ("bound_yaw", "rad"),
     ("v_pitch", "V, before saturation"),
     ("v_yaw", "V"),
@@ -30,7 +46,7 @@ SIGNALS: tuple[tuple[str, str], ...] = (
     ("weight_norm", "Frobenius norm of the NN weights"),
     ("xi_hat_pitch", "adaptive bound estimate"),
     ("xi_hat_yaw", ""),
-    ("psi_pitch", "Ψ, |Ψ| < 1 inside the funnel"),
+    ("psi_pitch", "Ψ (classic_ppc: e/ρ), |Ψ| < 1 inside the funnel"),
     ("psi_yaw", ""),
     ("period_s", "s, wall time since the previous sample"),
     ("compute_s", "s, read to write"),
@@ -105,18 +121,6 @@ def is_realtime(realtime: bool, plant: str) -> bool:
     return realtime or PlantKind(plant).hardware
 
 
-class Variant(StrEnum):
-    """The controller variant: with global prescribed performance, or the ablation."""
-
-    PPC = "ppc"
-    NO_PPC = "no_ppc"
-
-    @classmethod
-    def of(cls, global_ppc: bool) -> Variant:
-        """The variant of ``run.global_ppc``."""
-        return cls.PPC if global_ppc else cls.NO_PPC
-
-
 class EventKind(StrEnum):
     """What an event of a run is about; its fields are in the event's ``data``."""
 
@@ -142,6 +146,8 @@ class Status(StrEnum):
     FAULT = "fault"
     INTERRUPTED = "interrupted"
     FAILED = "failed"
+    #: the law cannot start from the first measurement (classic_ppc: |e(0)| ≥ ρ0); 0 V throughout
+    INFEASIBLE = "infeasible"
 
     @property
     def ok(self) -> bool:

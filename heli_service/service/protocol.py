@@ -167,6 +167,8 @@ class StartRequest(_Request):
     not a duration). What ``overrides`` may set: :func:`remote_overrides`."""
 
     plant: PlantKind = PlantKind.SIM  #: hardware as configured for the rig
+    #: a classic_ppc start the law cannot make (|e(0)| ≥ rho0 at the first measurement) is
+    #: accepted and ends before its first voltage, status ``infeasible`` (as in ``heli run``)
     variant: Variant = Variant.PPC
     duration_s: Annotated[float, Field(gt=0, le=MAX_DURATION_S, allow_inf_nan=False)] = 20.0
     reference: ReferenceConfig | None = None
@@ -211,12 +213,20 @@ def _flatten(overrides: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 
 
 _DEFAULTS = Config().model_dump()
+#: keys that are unset (None: derived) by default, and a value of the kind they take
+_UNSET_LIKE: dict[str, Any] = {
+    "controller.u_max": (0.0, 0.0),
+    "controller.classic.rho_inf": 0.0,
+    "controller.classic.decay": 0.0,
+}
 
 
 def _like(key: str) -> Any:
     """The default value at dotted ``key`` (its type is what an override must have)."""
     if key.startswith("plant.limits."):
         return (0.0, 0.0)
+    if key in _UNSET_LIKE:
+        return _UNSET_LIKE[key]
     value: Any = _DEFAULTS
     for part in key.split("."):
         if not isinstance(value, dict) or part not in value:

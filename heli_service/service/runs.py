@@ -25,7 +25,7 @@ from heli_service.run.plant import open_plant
 from heli_service.run.realtime import bound_heap, trim_heap
 from heli_service.run.result import Event, RunInfo, new_run_info, run_stopped
 from heli_service.run.safety import check_reference, check_start, tighten_only
-from heli_service.run.schema import Status, Variant
+from heli_service.run.schema import Status
 from heli_service.service.protocol import (
     STOP_ANSWER_S,
     LastRun,
@@ -127,7 +127,7 @@ def start_overrides(request: StartRequest, base: Config) -> dict[str, Any]:
         }
     overrides.update(
         {
-            "run.global_ppc": request.variant is Variant.PPC,
+            "run.variant": str(request.variant),
             "run.duration_s": request.duration_s,
             "run.realtime": True,
             **base_overrides(request),
