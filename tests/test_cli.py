@@ -213,3 +213,80 @@ def test_a_run_that_raises_is_failed_in_exit_code_status_and_recording(tmp_path,
     assert "ZeroDivisionError" in run.result["reason"]
     report = heli("report", str(tmp_path / "x.failed.rrd"), cwd=tmp_path, env=cli_env)
     assert report.returncode == 0 and "failed" in report.stdout
+
+
+def test_classic_ppc_from_a_far_start_is_infeasible_with_one_line(tmp_path, cli_env):
+    from heli_service.record.readback import read_runs
+
+    target = tmp_path / "far.rrd"
+    done = heli(
+        "run",
+        "--variant",
+        "classic_ppc",
+        "--x0",
+        "-0.7,3,0,0",
+        "--record",
+        str(target),
+        cwd=tmp_path,
+        env=cli_env,
+    )
+    assert done.returncode == 1  # an outcome of the run, not bad input
+    assert_one_line_error(
+        done,
+        "error: classic_ppc cannot start: |e(0)| on pitch is 0.700 rad and on yaw is 3.000 rad "
+        "≥ rho0 = 0.500 rad (controller.classic.rho0)",
+    )
+    assert not target.exists()  # no recording claims a run that went well
+    (run,) = read_runs(tmp_path / "far.infeasible.rrd")
+    assert run.result["status"] == "infeasible" and len(run.samples) == 0
+    assert run.config.run.variant == "classic_ppc"
+
+
+def test_variant_option_and_its_aliases(tmp_path, cli_env):
+    done = heli(
+        "run",
+        "--variant",
+        "classic_ppc",
+        "--duration",
+        "1",
+        "--no-record",
+        "--json",
+        cwd=tmp_path,
+        env=cli_env,
+    )
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)["variant"] == "classic_ppc"
+    same = heli(
+        "run",
+        "--variant",
+        "no_ppc",
+        "--no-ppc",
+        "--duration",
+        "0.1",
+        "--no-record",
+        "--json",
+        cwd=tmp_path,
+        env=cli_env,
+    )
+    assert same.returncode == 0 and json.loads(same.stdout)["variant"] == "no_ppc"
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--variant", "classic_ppc", "--ppc"], "--ppc contradicts --variant classic_ppc"),
+        (["--no-ppc", "--variant", "ppc"], "--no-ppc contradicts --variant ppc"),
+        (["--variant", "semi"], "'--variant'"),
+        (["--set", "run.global_ppc=false"], "unknown key 'run.global_ppc'"),
+        (["--set", "controller.u_max=[30,30]"], "controller.u_max on pitch is 30 V, above"),
+        (
+            ["--set", "plant.limits.yaw_v=[-15,15]", "--set", "controller.u_max=[24,24]"],
+            "controller.u_max on yaw is 24 V, above the plant's limit of ±15 V",
+        ),
+    ],
+)
+def test_bad_variant_and_u_max_options(args, needle, tmp_path, cli_env):
+    done = heli("run", *args, cwd=tmp_path, env=cli_env)
+    assert_one_line_error(done, needle)
+    assert done.returncode == 2
+    assert not (tmp_path / "recordings").exists() or not any((tmp_path / "recordings").iterdir())

@@ -15,7 +15,7 @@ from drivers.quanser import QuanserCard, QuanserHILDriver
 from drivers.serial_daq import SerialDriver
 from drivers.sim import Realism
 from heli_service import config
-from heli_service.core.controller import ControllerParams
+from heli_service.core.controller import ClassicFunnel, ControllerParams, Variant
 from heli_service.core.model import HeliParams
 from heli_service.errors import ConfigError
 from heli_service.run.plant import open_plant
@@ -38,13 +38,64 @@ def _defaults(function) -> dict:
 
 
 def test_controller_defaults_are_controller_params():
-    built = config.ControllerConfig().build(global_ppc=True, seed=0)
+    built = config.Config().controller_params()
     assert _fields(built) == _fields(ControllerParams())
     # every field of ControllerParams is a key of [controller], except the two from [run]
     keys = set(config.ControllerConfig.model_fields)
-    assert keys == set(_fields(ControllerParams())) - {"global_ppc", "rbf_seed"}
-    ablation = config.ControllerConfig().build(global_ppc=False, seed=7)
-    assert (ablation.global_ppc, ablation.rbf_seed) == (False, 7)
+    assert keys == set(_fields(ControllerParams())) - {"variant", "rbf_seed"}
+    assert set(config.ClassicConfig.model_fields) == set(_fields(ClassicFunnel()))
+    assert config.ClassicConfig().build() == ClassicFunnel()
+    for variant in Variant:
+        cfg = config.load(overrides={"run.variant": str(variant), "run.seed": 7})
+        assert (cfg.controller_params().variant, cfg.controller_params().rbf_seed) == (variant, 7)
+
+
+def test_the_classic_funnel_defaults_follow_the_global_law():
+    """ρ∞ = I(k_m) = √ϑ k_m/√(1 − k_m²) and l = λ from the controller's own values (DESIGN §2),
+    ρ0 = 0.5 rad, breach policy abort; explicit values win."""
+    assert config.Config().controller_params().classic_funnel() == pytest.approx(
+        (0.5, math.sqrt(2.0) * 0.03 / math.sqrt(1 - 0.03**2), 1.5), rel=1e-15
+    )
+    assert config.Config().controller.classic.funnel_policy == "abort"
+    moved = {"controller.k_m": 0.2, "controller.vartheta": 0.5, "controller.decay": 2.5}
+    derived = config.load(overrides=moved).controller_params().classic_funnel()
+    assert derived == pytest.approx((0.5, math.sqrt(0.5) * 0.2 / math.sqrt(0.96), 2.5), rel=1e-15)
+    given = {"controller.classic.rho_inf": 0.1, "controller.classic.decay": 0.7}
+    explicit = config.load(overrides={**moved, **given, "controller.classic.rho0": 0.9})
+    assert explicit.controller_params().classic_funnel() == (0.9, 0.1, 0.7)
+
+
+def test_run_global_ppc_is_gone_from_the_config():
+    assert _error(config.validate, {"run": {"global_ppc": False}}) == (
+        "config: unknown key 'run.global_ppc'"
+    )
+    assert config.validate({"run": {"variant": "classic_ppc"}}).run.variant is Variant.CLASSIC_PPC
+
+
+@pytest.mark.parametrize(
+    "overrides, u_max",
+    [
+        ({}, (24.0, 24.0)),  # the simulator's ±24 V, the seed's
+        ({"plant.limits.yaw_v": [-15.0, 15.0]}, (24.0, 15.0)),
+        ({"plant.limits.pitch_v": [-5.0, 20.0], "plant.limits.yaw_v": [-9, 12]}, (5.0, 9.0)),
+        ({"plant.kind": "serial"}, (24.0, 15.0)),  # the rig's amplifiers
+        ({"plant.kind": "quanser"}, (24.0, 15.0)),
+        ({"plant.kind": "serial", "plant.limits.yaw_v": [-10.0, 10.0]}, (24.0, 10.0)),
+        ({"controller.u_max": [8.0, 6.0]}, (8.0, 6.0)),  # explicit, within the plant's
+    ],
+)
+def test_u_max_follows_the_plants_limits(overrides, u_max):
+    """Unset, the controller designs for the largest ±range the plant applies on each axis."""
+    cfg = config.load(overrides=overrides)
+    assert cfg.u_max_v() == u_max and cfg.controller_params().u_max == u_max
+
+
+def test_u_max_cannot_follow_a_one_sided_limit():
+    cfg = config.load(overrides={"plant.limits.yaw_v": [0.0, 15.0]})
+    assert _error(lambda c: c.u_max_v(), cfg) == (
+        "plant.limits.yaw_v [0, 15] V allows no voltage of one sign, so controller.u_max cannot "
+        "follow it; set controller.u_max"
+    )
 
 
 def test_model_defaults_are_heli_params():
@@ -52,7 +103,7 @@ def test_model_defaults_are_heli_params():
     assert set(config.ModelParams.model_fields) == set(_fields(HeliParams()))
     assert set(config.ModelScale.model_fields) == set(_fields(HeliParams()))
     assert config.PlantConfig().true_params() == HeliParams()
-    assert config.ControllerConfig().build(True, 0).model == HeliParams()
+    assert config.Config().controller_params().model == HeliParams()
 
 
 def test_realism_defaults_are_the_simulators():
@@ -167,7 +218,7 @@ def test_the_offending_value_is_shown():
 def test_dotted_overrides():
     cfg = config.load(overrides={"controller.k1": [1, 2], "plant.realism.quantize": True})
     assert cfg.controller.k1 == (1.0, 2.0)
-    assert cfg.controller.build(True, 0).k1 == (1.0, 2.0)
+    assert cfg.controller_params().k1 == (1.0, 2.0)
     assert cfg.plant.realism.quantize is True
     assert cfg.controller.k2 == ControllerParams().k2  # the rest keeps its defaults
     assert cfg.plant.realism.build(cfg.plant.calibration).velocity == Realism().velocity

@@ -236,3 +236,141 @@ def test_rig_like_sensing_still_tracks():
     assert e[t >= 2.0].max() < 1e-2
     assert np.abs(r.column("u_yaw")).max() <= 15.0
     assert np.all(e < _bounds(r))
+
+
+# -- conventional PPC, the baseline (DESIGN §2) ----------------------------------------------
+RHO0 = 0.5  #: DESIGN §2 default ρ0 [rad]
+
+
+def _classic_rho(t, rho0=RHO0, k_m=0.03, vartheta=2.0, decay=1.5):
+    """ρ(t) = (ρ0 − ρ∞)e^(−λt) + ρ∞ with ρ∞ = I(k_m), written out from DESIGN §2."""
+    rho_inf = math.sqrt(vartheta) * k_m / math.sqrt(1.0 - k_m * k_m)
+    return (rho0 - rho_inf) * np.exp(-decay * np.asarray(t)) + rho_inf
+
+
+@pytest.fixture(scope="module")
+def paper_classic():
+    return run_experiment(config.load(overrides={"run.variant": "classic_ppc"}))
+
+
+def test_classic_ppc_tracks_the_paper_scenario(paper_classic):
+    r = paper_classic
+    assert r.status == "completed" and r.info.variant == "classic_ppc"
+    assert len(r.samples) == 20_000
+    t, e = r.column("time_s"), _abs_errors(r)
+    settled = t >= r.info.config.run.settle_s
+    assert e[settled].max(axis=0).tolist() < [1e-3, 1e-3]
+    # the recorded bound is the conventional funnel ρ(t), and the error never left it
+    for axis in ("pitch", "yaw"):
+        np.testing.assert_allclose(r.column(f"bound_{axis}"), _classic_rho(t), rtol=1e-12)
+        np.testing.assert_allclose(
+            r.column(f"psi_{axis}"), r.column(f"e_{axis}") / _classic_rho(t), rtol=1e-9
+        )
+    assert np.all(e < _bounds(r))
+    assert not [ev for ev in r.events if ev.kind == "funnel"]
+
+
+def test_classic_ppc_is_a_different_law_on_identical_conditions(paper_ppc, paper_classic):
+    a, c = paper_ppc, paper_classic
+    same = [COLUMN[n] for n in ("time_s", "pitch", "yaw", "pitch_ref", "yaw_ref")]
+    np.testing.assert_array_equal(a.samples[0, same], c.samples[0, same])
+    assert not np.allclose(a.column("v_pitch"), c.column("v_pitch"))
+
+
+def test_classic_control_law_uses_the_conventional_transformation():
+    """First sample (Ŵ = Ξ̂ = 0, H = 1, τ̇ = 0): P v equals eq. 50's right-hand side with z1 =
+    atanh(e/ρ0), ρ1 = 1/(ρ0(1 − ẽ²)), ρ2 = −ẽρ̇/(ρ0(1 − ẽ²)), written out here."""
+    params = config.load(overrides={"run.variant": "classic_ppc"}).controller_params()
+    c = AdaptiveController(params, 1e-3)
+    ref = Sine().at(0.0)
+    out = c.step(0.0, 0.2, 0.1, 0.05, -0.02, ref)
+    from heli_service.core.model import drift_and_gain
+
+    q_p, q_y, p11, p12, p21, p22 = drift_and_gain(params.model, 0.2, 0.05, -0.02)
+    rho_inf = math.sqrt(2.0) * 0.03 / math.sqrt(1.0 - 0.03**2)
+    rho_dot = -1.5 * (RHO0 - rho_inf)
+    rhs = []
+    for e, rate, ref_rate, q in (
+        (0.2 - ref.pitch, 0.05, ref.pitch_rate, q_p),
+        (0.1 - ref.yaw, -0.02, ref.yaw_rate, q_y),
+    ):
+        r = e / RHO0
+        z1 = 0.5 * math.log((1 + r) / (1 - r))
+        rho1 = 1.0 / (RHO0 * (1 - r * r))
+        rho2 = -r * rho_dot / (RHO0 * (1 - r * r))
+        alpha = -(18.0 * z1 + rho2) / rho1 + ref_rate
+        rhs.append(-q - rho1 * z1 - 18.0 * (rate - alpha))
+    np.testing.assert_allclose(
+        [p11 * out.v_pitch + p12 * out.v_yaw, p21 * out.v_pitch + p22 * out.v_yaw], rhs, rtol=1e-12
+    )
+    assert (out.bound_pitch, out.bound_yaw) == (RHO0, RHO0)
+    assert out.psi_pitch == pytest.approx(0.2 / RHO0) and out.psi_yaw == pytest.approx(0.1 / RHO0)
+
+
+def test_classic_start_outside_rho0_is_infeasible_before_any_voltage():
+    from heli_service.run.plant import open_plant
+
+    cfg = config.load(overrides={"run.variant": "classic_ppc", "run.x0": [-0.7, 3.0, 0.0, 0.0]})
+    driver = _RecordingDriver(open_plant(cfg))
+    r = run_experiment(cfg, driver=driver)
+    assert r.status == "infeasible" and len(r.samples) == 0
+    assert driver.writes == [] and driver.safe_calls == 1 and driver.inner.applied == (0.0, 0.0)
+    assert r.reason == (
+        "classic_ppc cannot start: |e(0)| on pitch is 0.700 rad and on yaw is 3.000 rad "
+        "≥ rho0 = 0.500 rad (controller.classic.rho0)"
+    )
+    assert [ev.kind for ev in r.events] == ["run_started", "run_stopped"]
+    # the same start is feasible with a wider funnel, and for the global law
+    wider = run_experiment(config.load(overrides={**_far(), "controller.classic.rho0": 3.5}))
+    assert wider.status != "infeasible" and len(wider.samples) > 0
+    glob = run_experiment(config.load(overrides={**_far(), "run.variant": "ppc"}))
+    assert glob.status == "completed"
+
+
+def _far() -> dict:
+    return {"run.variant": "classic_ppc", "run.x0": [-0.7, 3.0, 0.0, 0.0], "run.duration_s": 0.5}
+
+
+NEAR_EDGE = {"run.variant": "classic_ppc", "run.x0": [-0.45, 0.45, 0.0, 0.0], "run.duration_s": 3.0}
+
+
+def test_classic_breach_aborts_by_default():
+    """Mismatched plant, start inside ρ0 but close to it: pitch reaches the funnel; this law
+    has no global property to fall back on, so the default is a safe stop."""
+    r = run_experiment(config.load(MISMATCH_TOML, NEAR_EDGE))
+    assert r.status == "tripped" and r.reason == (
+        "funnel reached with controller.classic.funnel_policy = abort"
+    )
+    funnel = [ev for ev in r.events if ev.kind == "funnel"]
+    assert [ev.data["action"] for ev in funnel] == ["abort"]
+    ev = funnel[0]
+    ratio = ev.data["error_rad"] / _classic_rho(ev.time_s)
+    assert ev.data["psi"] == pytest.approx(ratio, rel=1e-9) and abs(ratio) >= 1 - 1e-3
+    assert len(r.samples) == ev.step  # the breaching sample applied nothing
+
+
+def test_classic_breach_policies_reanchor_and_clamp():
+    over = {**NEAR_EDGE, "controller.classic.funnel_policy": "reanchor"}
+    re = run_experiment(config.load(MISMATCH_TOML, over))
+    assert re.status == "completed"
+    funnel = [ev for ev in re.events if ev.kind == "funnel"]
+    assert funnel and {ev.data["action"] for ev in funnel} == {"reanchor"}
+    step = funnel[0].step
+    axis = funnel[0].data["axis"]
+    assert re.column(f"bound_{axis}")[step] == RHO0  # the funnel restarted at ρ0
+    assert np.all(_abs_errors(re) < _bounds(re))
+    over = {**NEAR_EDGE, "controller.classic.funnel_policy": "clamp"}
+    clamp = run_experiment(config.load(MISMATCH_TOML, over))
+    assert {ev.data["action"] for ev in clamp.events if ev.kind == "funnel"} == {"clamp"}
+    assert np.abs(np.c_[clamp.column("psi_pitch"), clamp.column("psi_yaw")]).max() <= 1 - 1e-3
+
+
+def test_u_max_follows_the_plants_limits_in_the_loop():
+    """Unset u_max is the plant's limits: on a ±10 V yaw plant the controller saturates v at
+    10 V, so what it thinks it applied is what the driver applied."""
+    cfg = config.load(overrides={"plant.limits.yaw_v": [-10.0, 10.0], "run.duration_s": 2.0})
+    r = run_experiment(cfg)
+    assert r.info.config.controller.u_max is None
+    v, u = r.column("v_yaw"), r.column("u_yaw")
+    assert np.abs(v).max() > 10.0  # the transient asks for more
+    np.testing.assert_array_equal(u, np.clip(v, -10.0, 10.0))

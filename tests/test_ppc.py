@@ -404,3 +404,141 @@ def test_transform_on_the_funnel_edge_returns_psi() -> None:
     assert 2.0 * ppc.normalise(e, VARTHETA) == 1.0
     tr = ppc.transform(e, 2.0, 0.1, VARTHETA)
     assert abs(tr.psi) == 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# Conventional (semi-global) PPC: the baseline's funnel and transformation (DESIGN §2)
+# ---------------------------------------------------------------------------------------------
+
+RHO0 = 0.5  #: DESIGN §2 default ρ0 [rad]
+RHO_INF = math.sqrt(VARTHETA) * K_M / math.sqrt(1.0 - K_M * K_M)  #: I(k_m) ≈ 0.0424 rad
+
+funnel_ends = st.tuples(st.floats(0.05, 5.0), st.floats(0.005, 2.0))  # (ρ0, ρ∞) [rad]
+
+
+def _classic_z1(e: float, rho: float) -> float:
+    """z1 = ½ ln((1 + ẽ)/(1 − ẽ)) with ẽ = e/ρ, written out here independently of the module."""
+    r = e / rho
+    return 0.5 * math.log((1.0 + r) / (1.0 - r))
+
+
+@settings(max_examples=200, deadline=None)
+@given(t=st.floats(0.0, 10.0), ends=funnel_ends, decay=st.floats(0.1, 5.0))
+def test_classic_funnel_derivative_matches_finite_difference(t, ends, decay) -> None:
+    rho0, rho_inf = ends
+    rho, rho_dot = ppc.classic_funnel(t, rho0, rho_inf, decay)
+    fd = central(lambda s: ppc.classic_funnel(s, rho0, rho_inf, decay)[0], t)
+    assert_fd(fd, rho_dot, rho)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    ratio=st.floats(-0.95, 0.95),
+    t=st.floats(0.0, 4.0),
+    ends=funnel_ends,
+    decay=st.floats(0.1, 5.0),
+)
+def test_classic_rho1_rho2_are_partial_derivatives_of_z1(ratio, t, ends, decay) -> None:
+    """ρ1 = ∂z1/∂e at fixed t and ρ2 = ∂z1/∂t at fixed e (central differences in each)."""
+    rho0, rho_inf = ends
+    rho, rho_dot = ppc.classic_funnel(t, rho0, rho_inf, decay)
+    e = ratio * rho
+    tr = ppc.classic_transform(e, rho, rho_dot)
+    assert tr.z1 == pytest.approx(_classic_z1(e, rho), rel=1e-12, abs=1e-15)
+
+    def z1_e(x: float) -> float:
+        return ppc.classic_transform(x, rho, rho_dot).z1
+
+    def z1_t(s: float) -> float:
+        r, rd = ppc.classic_funnel(s, rho0, rho_inf, decay)
+        return ppc.classic_transform(e, r, rd).z1
+
+    h_e = 1e-6 * rho  # a step small against the funnel's width
+    fd_e = (z1_e(e + h_e) - z1_e(e - h_e)) / (2.0 * h_e)
+    assert_fd(fd_e, tr.rho1, tr.z1, h_e)
+    assert_fd(central(z1_t, t), tr.rho2, tr.z1)
+
+
+@pytest.mark.parametrize(
+    "rho0, rho_inf, decay", [(RHO0, RHO_INF, DECAY), (0.3, 0.1, 0.7), (2.0, 0.5, 3.0)]
+)
+def test_classic_z1_dot_identity_along_a_trajectory(rho0, rho_inf, decay) -> None:
+    """ż1 = ρ1 ė + ρ2 along an error that stays in the funnel: e(t) = 0.6 ρ(t) sin(2t)."""
+
+    def error(t: float) -> tuple[float, float]:
+        rho, rho_dot = ppc.classic_funnel(t, rho0, rho_inf, decay)
+        return 0.6 * rho * math.sin(2.0 * t), 0.6 * (
+            rho_dot * math.sin(2 * t) + 2 * rho * math.cos(2 * t)
+        )
+
+    def z1(t: float) -> float:
+        return ppc.classic_transform(error(t)[0], *ppc.classic_funnel(t, rho0, rho_inf, decay)).z1
+
+    for i in range(401):
+        t = 0.01 * i
+        e, e_dot = error(t)
+        tr = ppc.classic_transform(e, *ppc.classic_funnel(t, rho0, rho_inf, decay))
+        assert_fd(central(z1, t), tr.rho1 * e_dot + tr.rho2, tr.z1)
+
+
+@settings(max_examples=100, deadline=None)
+@given(ends=funnel_ends, decay=st.floats(0.01, 10.0))
+def test_classic_funnel_starts_at_rho0_and_ends_at_rho_inf(ends, decay) -> None:
+    rho0, rho_inf = ends
+    assert ppc.classic_funnel(0.0, rho0, rho_inf, decay) == (rho0, -decay * (rho0 - rho_inf))
+    rho, rho_dot = ppc.classic_funnel(60.0 / decay, rho0, rho_inf, decay)  # e^(−60) ≈ 1e−26
+    assert rho == pytest.approx(rho_inf, rel=1e-14) and abs(rho_dot) < 1e-20 * decay * rho0
+
+
+def test_classic_funnel_seed_values() -> None:
+    # ρ(1) = (0.5 − I(k_m)) e^(−1.5) + I(k_m), with I(k_m) typed in from DESIGN §2 (≈ 0.0424)
+    assert RHO_INF == pytest.approx(0.0424, abs=1e-4)
+    expected = (0.5 - RHO_INF) * math.exp(-1.5) + RHO_INF
+    assert ppc.classic_funnel(1.0, RHO0, RHO_INF, DECAY)[0] == pytest.approx(expected, rel=1e-15)
+
+
+def test_classic_transform_at_zero_error() -> None:
+    tr = ppc.classic_transform(0.0, 0.25, -0.3)
+    assert (tr.ratio, tr.z1, tr.rho2) == (0.0, 0.0, 0.0)
+    assert tr.rho1 == pytest.approx(4.0, rel=1e-15)  # 1/ρ
+
+
+ratios = st.floats(-0.999, 0.999, allow_nan=False)
+rhos = st.floats(1e-3, 10.0)
+rho_dots = st.floats(-10.0, 10.0)
+
+
+@settings(max_examples=500, deadline=None)
+@given(ratio=ratios, rho=rhos, rho_dot=rho_dots)
+def test_classic_transform_is_odd_in_e(ratio, rho, rho_dot) -> None:
+    e = ratio * rho
+    plus, minus = ppc.classic_transform(e, rho, rho_dot), ppc.classic_transform(-e, rho, rho_dot)
+    assert minus.z1 == -plus.z1 and minus.ratio == -plus.ratio
+    assert minus.rho1 == plus.rho1  # ∂z1/∂e of an odd function is even
+    assert minus.rho2 == -plus.rho2
+
+
+@settings(max_examples=500, deadline=None)
+@given(ratio=ratios, rho=rhos, rho_dot=rho_dots)
+def test_classic_rho1_positive_inside_the_funnel(ratio, rho, rho_dot) -> None:
+    tr = ppc.classic_transform(ratio * rho, rho, rho_dot)
+    assert tr.rho1 > 0.0 and tr.rho1 >= 1.0 / rho * (1.0 - 1e-12)  # 1/(ρ(1 − ẽ²)) ≥ 1/ρ
+    assert math.isfinite(tr.z1) and math.isfinite(tr.rho2)
+    assert tr.z1 * ratio >= 0.0  # z1 has the sign of e
+    assert tr.rho2 * ratio * rho_dot <= 0.0  # a shrinking funnel (ρ̇ < 0) pushes |z1| up
+
+
+@pytest.mark.parametrize("rho", [1e-3, 0.5, 4.0])
+def test_classic_z1_grows_without_bound_at_the_funnel(rho: float) -> None:
+    """z1 → ±∞ as ẽ → ±1: beyond any level near the edge, and ±∞ on it and outside."""
+    for sign in (1.0, -1.0):
+        near = [
+            ppc.classic_transform(sign * (1.0 - 10.0**-k) * rho, rho, -0.1).z1
+            for k in (2, 4, 8, 12)
+        ]
+        assert all(sign * b > sign * a for a, b in zip(near, near[1:], strict=False))
+        assert sign * near[-1] > 13.0  # ½ ln(2/1e-12) ≈ 14.2
+        for beyond in (1.0, 1.5):
+            tr = ppc.classic_transform(sign * beyond * rho, rho, -0.1)
+            assert tr.z1 == sign * math.inf and tr.rho1 == math.inf
+            assert abs(tr.ratio) >= 1.0

@@ -1,4 +1,5 @@
-"""The deadline-miss budget of the safety supervisor (DESIGN §7): a window, not a lifetime.
+"""The deadline-miss budget of the safety supervisor (DESIGN §7): a window, not a lifetime;
+and the start checks of the controller's voltage limits.
 
 The real-time loop runs for real here; the late samples are made by a tap that takes too long
 on the control thread, as a slow consumer would.
@@ -11,9 +12,9 @@ import time
 import pytest
 
 from heli_service import config
-from heli_service.errors import SafetyTrip
+from heli_service.errors import ConfigError, SafetyTrip
 from heli_service.run.loop import run_experiment
-from heli_service.run.safety import Supervisor
+from heli_service.run.safety import Supervisor, check_start
 
 
 class StallingTap:
@@ -73,3 +74,39 @@ def test_isolated_misses_over_a_long_run_do_not_trip():
     result = run_experiment(cfg, taps=[StallingTap(0.04, every=1000, at=300)])
     assert result.status == "completed", result.reason
     assert result.deadline_misses > 150  # a lifetime budget of 100 would have stopped this run
+
+
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (
+            {"controller.u_max": [30.0, 24.0]},
+            "controller.u_max on pitch is 30 V, above the plant's limit of ±24 V "
+            "(plant.limits.pitch_v [-24, 24] V); lower it, or leave it unset to follow the plant",
+        ),
+        (
+            {"controller.u_max": [24.0, 24.0], "plant.limits.yaw_v": [-15.0, 15.0]},
+            "controller.u_max on yaw is 24 V, above the plant's limit of ±15 V "
+            "(plant.limits.yaw_v [-15, 15] V)",
+        ),
+        (
+            {"controller.u_max": [24.0, 24.0], "plant.kind": "serial"},
+            "controller.u_max on yaw is 24 V, above the plant's limit of ±15 V",
+        ),
+        (
+            {"controller.u_max": [10.0, 5.0], "plant.limits.pitch_v": [-8.0, 24.0]},
+            "controller.u_max on pitch is 10 V, above the plant's limit of ±8 V "
+            "(plant.limits.pitch_v [-8, 24] V)",
+        ),
+    ],
+)
+def test_a_u_max_above_the_plants_limit_is_refused_before_the_start(overrides, message):
+    cfg = config.load(overrides=overrides)
+    with pytest.raises(ConfigError) as refused:
+        check_start(cfg)
+    assert str(refused.value).startswith(message) and "\n" not in str(refused.value)
+
+
+def test_a_u_max_within_the_plants_limits_starts():
+    check_start(config.load(overrides={"controller.u_max": [24.0, 15.0], "plant.kind": "serial"}))
+    check_start(config.load(overrides={"controller.u_max": [3.0, 3.0]}))

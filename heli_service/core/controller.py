@@ -298,8 +298,8 @@ class AdaptiveController:
                 self.tau[axis] = math.nan  # re-seeded from the new α in step
             if abs(tr.ratio) >= limit:
                 action = "reanchor+clamp"
-        if abs(tr.ratio) >= limit:  # clamp ẽ at ±limit: the transform at e = ±limit·ρ
-            tr = ppc.classic_transform(math.copysign(limit * rho, tr.ratio), rho, rho_dot)
+        if abs(tr.ratio) >= limit:  # clamp ẽ at ±limit
+            tr = ppc.classic_at_ratio(math.copysign(limit, tr.ratio), rho, rho_dot)
         event = FunnelEvent(AXES[axis], t, ratio_reached, e, action)
         return tr.z1, tr.rho1, tr.rho2, tr.ratio, rho, event
 

@@ -87,8 +87,9 @@ def classic_funnel(t: float, rho0: float, rho_inf: float, decay: float) -> tuple
     ``t`` [s] is the time since the funnel started, ``rho0`` = ρ(0) and ``rho_inf`` = ρ(∞)
     [rad], both > 0, and ``decay`` is l [1/s]. ρ stays between ρ0 and ρ∞, so it is positive.
     """
-    a = (rho0 - rho_inf) * math.exp(-decay * t)
-    return a + rho_inf, -decay * a
+    fading = math.exp(-decay * t)
+    # ρ0 e + ρ∞ (1 − e) is the same ρ, exact at both ends (ρ(0) = ρ0: the feasibility test)
+    return rho0 * fading + rho_inf * (1.0 - fading), -decay * (rho0 - rho_inf) * fading
 
 
 class ClassicTransform(NamedTuple):
@@ -107,7 +108,12 @@ def classic_transform(e: float, rho: float, rho_dot: float) -> ClassicTransform:
     Valid for |ẽ| < 1; at |ẽ| ≥ 1 (the error reached or left the funnel) z1, ρ1 and ρ2 are
     ±∞ and the caller's funnel policy decides what to do.
     """
-    ratio = e / rho
+    return classic_at_ratio(e / rho, rho, rho_dot)
+
+
+def classic_at_ratio(ratio: float, rho: float, rho_dot: float) -> ClassicTransform:
+    """:func:`classic_transform` at the normalised error ẽ = ``ratio`` itself (a clamp holds
+    ẽ at exactly ±(1 − margin)); ``rho`` [rad], ``rho_dot`` [rad/s]."""
     gap = (1.0 - ratio) * (1.0 + ratio)  # 1 − ẽ², without the cancellation near |ẽ| = 1
     if gap <= 0.0:
         inf = math.copysign(math.inf, ratio)
