@@ -18,11 +18,12 @@ from heli_service.record.readback import read_run, read_runs
 from heli_service.run.schema import EventKind
 
 RERUN = str(Path(sys.executable).with_name("rerun"))
+VARIANTS = ("ppc", "no_ppc", "classic_ppc")  #: what a comparison runs by default
 
 
 @pytest.fixture(scope="module")
 def direct(tmp_path_factory):
-    """The paper scenario compared directly: recording, figure and metrics."""
+    """The paper scenario compared directly (all three variants): recording, figure, metrics."""
     import os
 
     folder = tmp_path_factory.mktemp("compare")
@@ -87,7 +88,7 @@ def _independent_metrics(
 
 def test_direct_comparison_writes_recording_figure_and_table(direct):
     folder, stdout, metrics = direct
-    assert set(metrics["runs"]) == {"ppc", "no_ppc"}
+    assert list(metrics["runs"]) == list(VARIANTS) and "infeasible" not in metrics
     assert {
         "iae",
         "ise",
@@ -100,7 +101,8 @@ def test_direct_comparison_writes_recording_figure_and_table(direct):
         "energy",
         "saturated_fraction",
     } <= set(metrics["runs"]["ppc"]["pitch"])
-    assert "no_ppc/ppc" in stdout and "saturated_fraction" in stdout
+    assert "no_ppc/ppc" in stdout and "classic_ppc/ppc" in stdout
+    assert "saturated_fraction" in stdout
     png = (folder / "c.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 50_000
     verify = subprocess.run(
@@ -111,7 +113,7 @@ def test_direct_comparison_writes_recording_figure_and_table(direct):
 
 def test_metrics_recomputed_from_the_comparison_recording_agree(direct):
     folder, _, metrics = direct
-    for label in ("ppc", "no_ppc"):
+    for label in VARIANTS:
         mine = _independent_metrics(folder / "c.rrd", label)
         for axis, values in mine.items():
             for name, value in values.items():
@@ -122,7 +124,7 @@ def test_metrics_recomputed_from_the_comparison_recording_agree(direct):
 def test_comparison_recording_holds_every_contract_path_per_run(direct):
     folder, _, _ = direct
     entities = {str(c.entity_path) for c in RrdReader(str(folder / "c.rrd")).stream()}
-    for label in ("ppc", "no_ppc"):
+    for label in VARIANTS:
         for sub in (
             "tracking/pitch",
             "tracking/yaw",
@@ -144,10 +146,13 @@ def test_comparison_of_recordings_equals_the_direct_comparison(direct, tmp_path,
     for name, flag in (("a.rrd", "--ppc"), ("b.rrd", "--no-ppc")):
         done = heli("run", flag, "--record", name, cwd=tmp_path, env=cli_env)
         assert done.returncode == 0, done.stderr
+    done = heli("run", "--variant", "classic_ppc", "--record", "c.rrd", cwd=tmp_path, env=cli_env)
+    assert done.returncode == 0, done.stderr
     done = heli(
         "compare",
         "a.rrd",
         "b.rrd",
+        "c.rrd",
         "--metrics",
         "m.json",
         "--record",
@@ -157,8 +162,8 @@ def test_comparison_of_recordings_equals_the_direct_comparison(direct, tmp_path,
     )
     assert done.returncode == 0, done.stderr
     again = json.loads((tmp_path / "m.json").read_text())
-    assert list(again["runs"]) == ["ppc", "no_ppc"]
-    for label in ("ppc", "no_ppc"):
+    assert list(again["runs"]) == list(VARIANTS)
+    for label in VARIANTS:
         for axis in ("pitch", "yaw"):
             for name, value in metrics["runs"][label][axis].items():
                 assert again["runs"][label][axis][name] == pytest.approx(value, rel=1e-9, abs=1e-15)
@@ -269,11 +274,11 @@ def test_comparison_dashboard_shows_what_the_comparison_recorded(direct):
         if "Scalars:scalars" in c.to_record_batch().schema.names
     }
     shown = set()
-    for view in blueprint_views(comparison(["ppc", "no_ppc"])):
+    for view in blueprint_views(comparison(list(VARIANTS))):
         assert str(view.origin) == "/runs"
         shown.update(str(path) for path in view.contents)
     assert len(shown) > 10
-    assert shown - {"/runs/ppc/events", "/runs/no_ppc/events"} <= recorded
+    assert shown - {f"/runs/{label}/events" for label in VARIANTS} <= recorded
     compared = {e.path for e in ENTITY_TABLE if e.compared}
     assert {p for p in recorded if p.split("/", 3)[3] in compared} <= shown
 
@@ -287,3 +292,79 @@ def test_bad_labels_and_mixed_options(good_run, tmp_path, cli_env):
     assert_one_line_error(done, "label 'a/b'")
     done = heli("compare", str(good_run), "--duration", "3", cwd=tmp_path, env=cli_env)
     assert_one_line_error(done, "apply only when no recordings")
+    done = heli("compare", str(good_run), "--variants", "ppc", cwd=tmp_path, env=cli_env)
+    assert_one_line_error(done, "apply only when no recordings")
+
+
+def test_compare_runs_the_variants_asked_for(tmp_path, cli_env):
+    done = heli(
+        "compare",
+        "--variants",
+        "ppc,classic_ppc",
+        "--duration",
+        "2",
+        "--json",
+        cwd=tmp_path,
+        env=cli_env,
+    )
+    assert done.returncode == 0, done.stderr
+    document = json.loads(done.stdout)
+    assert list(document["runs"]) == ["ppc", "classic_ppc"]
+    assert list(document["ratios"]) == ["classic_ppc"] and document["ratios_to"] == "ppc"
+    runs = read_runs(tmp_path / document["recording"])
+    assert [run.label for run in runs] == ["ppc", "classic_ppc"]
+    assert [run.config.run.variant for run in runs] == ["ppc", "classic_ppc"]
+    assert [len(run.samples) for run in runs] == [2000, 2000]
+    # the recorded bound of each run is its own law's funnel: I(ω) starts at ∞, ρ(t) at ρ0
+    assert [run.column("bound_yaw")[0] for run in runs] == [np.inf, 0.5]
+
+
+def test_an_infeasible_variant_is_shown_and_the_others_go_on(tmp_path, cli_env):
+    done = heli(
+        "compare",
+        "--x0",
+        "-0.7,3,0,0",
+        "--duration",
+        "1",
+        "--metrics",
+        "m.json",
+        cwd=tmp_path,
+        env=cli_env,
+    )
+    assert done.returncode == 0, done.stderr
+    document = json.loads((tmp_path / "m.json").read_text())
+    assert list(document["runs"]) == ["ppc", "no_ppc"]
+    assert list(document["infeasible"]) == ["classic_ppc"]
+    assert document["infeasible"]["classic_ppc"].startswith("classic_ppc cannot start: |e(0)|")
+    assert "classic_ppc: infeasible (classic_ppc cannot start" in " ".join(done.stdout.split())
+    alone = heli(
+        "compare",
+        "--x0",
+        "-0.7,3,0,0",
+        "--duration",
+        "1",
+        "--variants",
+        "classic_ppc",
+        cwd=tmp_path,
+        env=cli_env,
+    )
+    assert alone.returncode == 1
+    assert_one_line_error(alone, "classic_ppc cannot start")
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (
+            ["--variants", "ppc,semi"],
+            "--variants: unknown variant 'semi'; use some of: ppc, no_ppc",
+        ),
+        (["--variants", "ppc,ppc"], "--variants names a variant twice"),
+        (["--variants", "ppc,no_ppc", "--labels", "a,b,c"], "--labels needs 2 labels"),
+        (["--labels", "a,b"], "--labels needs 3 labels"),
+    ],
+)
+def test_bad_variants(args, needle, tmp_path, cli_env):
+    done = heli("compare", *args, "--duration", "0.1", cwd=tmp_path, env=cli_env)
+    assert_one_line_error(done, needle)
+    assert done.returncode == 2

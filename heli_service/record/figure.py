@@ -1,8 +1,9 @@
 """A figure in the manner of the seed's Figures 3/4, for several runs (matplotlib, no display).
 
 Panels, one row each with pitch on the left and yaw on the right: (a) angle against its
-reference, (b) tracking error with the funnel ±I(ω), (c) the controller output v, (d) the
-applied U(v). Each run has its own line style; axes carry units.
+reference, (b) tracking error with each run's funnel (±I(ω), or ±ρ(t) for conventional PPC),
+(c) the controller output v, (d) the applied U(v). Each run has its own line style; axes carry
+units.
 """
 
 from __future__ import annotations
@@ -85,7 +86,9 @@ def _plot_axis(column, runs: Sequence, names: tuple[str, str, str], settle_s: fl
         shown = np.where(np.isfinite(bound), bound, np.nan)
         style = STYLES[i % len(STYLES)]
         t = run.column("time_s")
-        ax_err.plot(t, shown, style, color="gray", lw=0.9, label=f"±I(ω) ({run.label})")
+        ax_err.plot(
+            t, shown, style, color="gray", lw=0.9, label=f"{_bound_name(run)} ({run.label})"
+        )
         ax_err.plot(t, -shown, style, color="gray", lw=0.9)
     # The funnel starts at infinity: show the errors, not the whole funnel.
     lo, hi = _limits([np.abs(e) for e in errors])
@@ -101,6 +104,13 @@ def _plot_axis(column, runs: Sequence, names: tuple[str, str, str], settle_s: fl
     for ax in (ax_track, ax_err, ax_v, ax_u):
         ax.grid(True, alpha=0.3)
         ax.legend(loc="upper right", fontsize=8, ncol=2, framealpha=0.85)
+
+
+def _bound_name(run) -> str:
+    """The funnel a run's bound column holds: ±ρ(t) for conventional PPC, else ±I(ω)."""
+    config = getattr(run, "config", None)
+    classic = config is not None and config.run.variant == "classic_ppc"
+    return "±ρ(t)" if classic else "±I(ω)"
 
 
 def _settled_inset(ax_err, runs: Sequence, errors: list[np.ndarray], settle_s: float) -> None:
