@@ -189,6 +189,26 @@ def test_a_run_completes_and_a_new_one_may_start(rig):
     assert rig.wait(lambda s: s.last_run is not None and s.last_run.run_id == second)
 
 
+def test_a_classic_ppc_start_the_law_cannot_make_ends_infeasible(rig):
+    """The start is accepted (on the rig e(0) is only known from the first measurement) and the
+    run ends before its first voltage, status infeasible, as heli run does."""
+    run_id = start(rig.manager, duration_s=1.0, variant="classic_ppc", x0=(0.6, 0.1, 0.0, 0.0))
+    last = rig.wait_idle().last_run
+    assert last is not None and last.run_id == run_id and last.status is Status.INFEASIBLE
+    assert last.samples == 0 and last.reason == (
+        "classic_ppc cannot start: |e(0)| on pitch is 0.600 rad ≥ rho0 = 0.500 rad "
+        "(controller.classic.rho0)"
+    )
+    assert "-classic_ppc-" in run_id
+    stopped = [e for e in rig.taps[0].events if e.kind is EventKind.RUN_STOPPED]
+    assert [e.data["status"] for e in stopped] == ["infeasible"]
+    # inside ρ0 (or with a wider funnel asked for) the same law runs
+    wider = {"controller.classic.rho0": 0.8}
+    start(rig.manager, duration_s=0.3, variant="classic_ppc", x0=(0.6, 0.1, 0, 0), overrides=wider)
+    assert rig.wait(lambda s: s.last_run is not None and s.last_run.run_id != run_id)
+    assert rig.manager.status().last_run.status is Status.COMPLETED
+
+
 class TableTap(MemoryTap):
     """Keeps only a weak reference to the run's sample table."""
 

@@ -204,6 +204,29 @@ def test_parse_body_is_strict_and_never_lets_a_parser_error_through():
     assert parse_body(b'{"duration_s": 2, "x0": [0, 0, 1, 2]}', StartRequest).x0 == (0, 0, 1, 2)
 
 
+def test_a_start_names_any_of_the_three_variants():
+    for variant in ("ppc", "no_ppc", "classic_ppc"):
+        body = json.dumps({"variant": variant}).encode()
+        assert parse_body(body, StartRequest).variant == variant
+    with pytest.raises(RequestError, match="'variant'"):
+        parse_body(b'{"variant": "global_ppc"}', StartRequest)
+
+
+def test_unset_keys_are_type_checked_as_the_values_they_take():
+    """u_max and the classic funnel's ρ∞ and l are unset (derived) by default; a remote value
+    for them is still strictly a number."""
+    for key, value in (
+        ("controller.u_max", ["8", "8"]),
+        ("controller.u_max", [True, 8]),
+        ("controller.classic.rho_inf", "0.1"),
+        ("controller.classic.decay", True),
+    ):
+        with pytest.raises(RequestError, match=f"override '{key}': .* is not of the key's type"):
+            remote_overrides({key: value}, PlantKind.SIM)
+    ok = {"controller.u_max": [8, 8.5], "controller.classic.rho_inf": 0.1}
+    assert remote_overrides(ok, PlantKind.SIM) == ok
+
+
 def test_remote_overrides_are_flattened_and_checked_by_key():
     flat = remote_overrides(
         {"controller": {"k1": [1, 2], "model": {"m": 1.1}}, "plant.params.m": 1.2}, PlantKind.SIM

@@ -107,7 +107,6 @@ _TIGHTEN_ONLY: dict[str, tuple[Callable[[Config], tuple[float, ...]], bool]] = {
     "safety.yaw_limit_rad": (lambda c: (c.safety.yaw_limit_rad,), False),
     "safety.deadline_miss_budget": (lambda c: (c.safety.deadline_miss_budget,), False),
     "safety.deadline_miss_window_s": (lambda c: (c.safety.deadline_miss_window_s,), True),
-    "controller.u_max": (lambda c: c.u_max_v(), False),
     "plant.limits.pitch_v": (
         lambda c: (-c.plant.voltage_limits().pitch_min, c.plant.voltage_limits().pitch_max),
         False,
@@ -116,6 +115,8 @@ _TIGHTEN_ONLY: dict[str, tuple[Callable[[Config], tuple[float, ...]], bool]] = {
         lambda c: (-c.plant.voltage_limits().yaw_min, c.plant.voltage_limits().yaw_max),
         False,
     ),
+    # after the plant's limits: unset, u_max follows them, and a loosened limit is the cause
+    "controller.u_max": (lambda c: c.u_max_v(), False),
 }
 TIGHTEN_ONLY_KEYS: tuple[str, ...] = tuple(_TIGHTEN_ONLY)
 
