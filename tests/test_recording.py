@@ -172,3 +172,26 @@ run_experiment(cfg, taps=[rec], progress=progress)
     assert partial.exists() and not target.exists()
     run = read_run(partial)
     assert 1000 <= len(run.samples) <= 1500  # at most ~0.2 s + one block lost
+
+
+def test_a_recording_made_before_the_three_variants_reads_back(tmp_path, monkeypatch):
+    """Its config says ``run.global_ppc`` (false: the ablation) and an explicit u_max, as
+    recordings made before ``run.variant`` do; it reads back as variant no_ppc."""
+    import heli_service.record.writer as writer
+
+    def old_properties(info):
+        props = info.to_json()
+        data = json.loads(props["config_json"])
+        del data["run"]["variant"]
+        data["run"]["global_ppc"] = False
+        data["controller"]["u_max"] = [24.0, 24.0]
+        return {**props, "config_json": json.dumps(data)}
+
+    monkeypatch.setattr(writer, "run_properties", old_properties)
+    path = tmp_path / "old.rrd"
+    cfg = config.load(overrides={"run.duration_s": 0.2, "run.variant": "no_ppc"})
+    result = run_experiment(cfg, taps=[Recorder(path)])
+    run = read_run(path)
+    assert "global_ppc" in run.properties["config_json"]
+    assert run.config.run.variant == "no_ppc" and run.config.controller.u_max == (24.0, 24.0)
+    np.testing.assert_array_equal(run.column("e_yaw"), result.column("e_yaw"))
