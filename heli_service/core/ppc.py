@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import numpy as np
+
 
 def scale(t: float, k_m: float, decay: float) -> tuple[float, float]:
     """Scaling function φ(t) = 1/((1−k_m)e^(−λt) + k_m) and its derivative φ̇ [1/s].
@@ -77,6 +79,31 @@ def transform(e: float, phi: float, phi_dot: float, vartheta: float) -> Transfor
     )
 
 
+def omega_from_bound(bound_rad: float, vartheta: float) -> float:
+    """ω from the half-width I = √ϑ ω/√(1 − ω²): ω = I/√(ϑ + I²), in (0, 1]; 1 at I = ∞.
+
+    The inverse of :func:`bound_from_omega`: finite where the bound is not, so a recording can
+    tell an infinite bound (ω = 1, a funnel start) from a missing sample.
+    """
+    if bound_rad == math.inf:
+        return 1.0
+    return bound_rad / math.sqrt(vartheta + bound_rad * bound_rad)
+
+
+def original_bound(time_s: np.ndarray, k_m: float, decay: float, vartheta: float) -> np.ndarray:
+    """I(ω(t)) [rad] of the run's original funnel, clock from t = 0, for every sample time
+    ``time_s`` [s]: the funnel a claim is judged against, which no re-anchor moves (∞ at t = 0).
+
+    Closed form, vectorised: ω(t) = (1 − k_m) e^(−λt) + k_m, I = √ϑ ω/√(1 − ω²).
+    """
+    t = np.asarray(time_s, dtype=float)
+    omega = (1.0 - k_m) * np.exp(-decay * t) + k_m
+    gap = 1.0 - omega * omega
+    with np.errstate(divide="ignore", invalid="ignore"):
+        half_width = math.sqrt(vartheta) * omega / np.sqrt(gap)
+    return np.where(gap > 0.0, half_width, np.inf)
+
+
 # -- Conventional (semi-global) PPC: the baseline the "global" claim is made against -----------
 # Bechlioulis & Rovithakis (2008), DESIGN §2: a finite funnel the error must start inside.
 
@@ -120,3 +147,13 @@ def classic_at_ratio(ratio: float, rho: float, rho_dot: float) -> ClassicTransfo
         return ClassicTransform(ratio, inf, math.inf, -ratio * rho_dot * math.inf)
     scale = 1.0 / (rho * gap)
     return ClassicTransform(ratio, math.atanh(ratio), scale, -ratio * rho_dot * scale)
+
+
+def classic_original_bound(
+    time_s: np.ndarray, rho0: float, rho_inf: float, decay: float
+) -> np.ndarray:
+    """ρ(t) [rad] of a conventional-PPC run's original funnel, clock from t = 0, for every
+    sample time ``time_s`` [s] (vectorised :func:`classic_funnel`): what a claim is judged
+    against, which no re-anchor moves."""
+    fading = np.exp(-decay * np.asarray(time_s, dtype=float))
+    return rho0 * fading + rho_inf * (1.0 - fading)

@@ -20,6 +20,8 @@ import numpy as np
 
 from heli_service import config as config_mod
 from heli_service.config import Config
+from heli_service.core.metrics import Outcome
+from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import (
     COMPARISON_LABELS,
@@ -38,7 +40,7 @@ from heli_service.record.contract import (
     run_root,
 )
 from heli_service.record.writer import whole_length
-from heli_service.run.result import Event, metrics_of
+from heli_service.run.result import Event, metrics_of, run_outcome
 from heli_service.run.schema import COLUMN, WIDTH, EventKind, Variant
 
 SCALARS = "Scalars:scalars"
@@ -63,12 +65,23 @@ class RecordedRun:
     def metrics(self) -> dict[str, dict[str, float]]:
         """Per-axis metrics: the loop's own, or computed from the samples and events."""
         if self.loop_metrics is None:
-            self.loop_metrics = metrics_of(self.samples, self.events, self.config.run.settle_s)
+            self.loop_metrics = metrics_of(self.samples, self.events, self.config)
         return self.loop_metrics
+
+    @property
+    def outcome(self) -> Outcome:
+        """What the run achieved, from its metrics and its recorded status (none: unfinished)."""
+        return run_outcome(self.metrics, self.result.get("status"))
 
     def column(self, name: str) -> np.ndarray:
         """One signal by name (see :mod:`heli_service.run.schema`)."""
         return self.samples[:, COLUMN[name]]
+
+    @property
+    def signals(self) -> dict[str, np.ndarray]:
+        """Every signal by name, in the schema's order (views of :attr:`samples`; units in
+        :data:`heli_service.run.schema.SIGNALS`)."""
+        return {name: self.samples[:, index] for name, index in COLUMN.items()}
 
 
 def _first(value: Any) -> Any:
@@ -116,6 +129,23 @@ def read_runs(path: Path | str) -> list[RecordedRun]:
     order = _comparison_order(chunks)
     labels.sort(key=lambda label: order.index(label) if label in order else len(order))
     return [run_from_chunks(path, chunks, run_root(label)) for label in labels]
+
+
+def pick_run(runs: list[RecordedRun], label: str | None, path: Path | str) -> RecordedRun:
+    """The run labelled ``label`` among ``runs`` (read from ``path``); with no label, the only
+    one (a comparison recording holds several: name one)."""
+    labels = [run.label for run in runs]
+    if label is None:
+        if len(runs) == 1:
+            return runs[0]
+        raise ConfigError(
+            f"{path} is a comparison of {len(runs)} runs ({', '.join(labels)}); name one "
+            "(--run LABEL, or load(path, run=LABEL))"
+        )
+    for run in runs:
+        if run.label == label:
+            return run
+    raise ConfigError(f"{path} holds no run {label!r}; it holds {', '.join(labels)}")
 
 
 def _comparison_order(chunks: list) -> list[str]:
@@ -239,11 +269,24 @@ def _assemble(per_entity: dict) -> np.ndarray:
         index, values, time_s = index[ok], values[ok], time_s[ok]
         rows[index, COLUMN["time_s"]] = time_s
         columns = ENTITIES[name].columns
-        if ENTITIES[name].funnel:  # e, +I, −I: NaN bound means ∞ (funnel start)
-            rows[index, COLUMN[columns[0]]] = values[:, 0]
-            rows[index, COLUMN[columns[1]]] = np.where(np.isnan(values[:, 1]), np.inf, values[:, 1])
-        else:
-            for j, column in enumerate(columns):
-                rows[index, COLUMN[column]] = values[:, j]
+        for j, column in enumerate(columns):  # a funnel entity's series are e, +I, −I
+            rows[index, COLUMN[column]] = values[:, j]
+    _infinite_bounds(rows)
     complete = ~np.isnan(rows[:, COLUMN["time_s"]])
     return rows[complete]
+
+
+def _infinite_bounds(rows: np.ndarray) -> None:
+    """Turn the NaN gaps of the bounds back into ∞ where they are a funnel start (in place).
+
+    The writer logs ∞ as a NaN gap; ω beside it tells the two apart: ω = 1 is a funnel start
+    (I = ∞), a NaN bound with ω < 1 or without ω stays missing. A recording from before ω was
+    recorded (no ω anywhere) reads every NaN bound as ∞, as it was written.
+    """
+    for axis in AXES:
+        bound = rows[:, COLUMN[f"bound_{axis}"]]
+        omega = rows[:, COLUMN[f"omega_{axis}"]]
+        gap = np.isnan(bound)
+        if not np.all(np.isnan(omega)):
+            gap &= omega >= 1.0
+        bound[gap] = np.inf
