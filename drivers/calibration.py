@@ -11,7 +11,9 @@ from dataclasses import dataclass
 
 PITCH_COUNTS_PER_REV = 4096
 YAW_COUNTS_PER_REV = 8192
-PITCH_REST_DEG = -40.5  #: pitch at rest, where the encoder count is zeroed [deg]
+#: pitch at rest, where the encoder count is zeroed [deg]: −40.5° in one copy of Quanser's
+#: setup script, −30° and −47° in others; it is per rig (``heli rig check`` confirms it)
+PITCH_REST_DEG = -40.5
 PITCH_REST_RAD = math.radians(PITCH_REST_DEG)  #: the same [rad]
 VELOCITY_CUTOFF_HZ = 50.0  #: default cut-off of the filtered derivative giving the rates [Hz]
 
@@ -31,8 +33,11 @@ class EncoderCalibration:
     pitch_counts_per_rev: int = PITCH_COUNTS_PER_REV
     yaw_counts_per_rev: int = YAW_COUNTS_PER_REV
     pitch_zero_rad: float = PITCH_REST_RAD  #: θ at count 0 [rad]
-    pitch_sign: int = 1  #: +1 or −1, per the rig's wiring
-    yaw_sign: int = 1
+    #: +1 or −1, per the rig's wiring. −1 is Quanser's standard: its ``setup_heli_2d`` scripts
+    #: have ``K_EC_P = −2π/(4·1024)`` (the pitch count falls as the nose rises); confirm it on
+    #: each rig with ``heli rig check``
+    pitch_sign: int = -1
+    yaw_sign: int = 1  #: Quanser's ``K_EC_Y = +2π/(8·1024)``
 
     def angles(self, pitch_counts: int, yaw_counts: int) -> tuple[float, float]:
         """Encoder counts → (θ, φ) [rad]."""

@@ -21,6 +21,7 @@ from drivers.calibration import (
     PITCH_REST_DEG,
     VELOCITY_CUTOFF_HZ,
     YAW_COUNTS_PER_REV,
+    EncoderCalibration,
 )
 from drivers.quanser import QuanserCard
 from drivers.sim import Realism, VelocitySource
@@ -125,19 +126,22 @@ class LimitsConfig(_Section):
         return VoltageLimits(*self.pitch_v, *self.yaw_v)
 
 
+_CAL = EncoderCalibration()
+
+
 class CalibrationConfig(_Section):
     """Encoder calibration of the rig (hardware plants)."""
 
     pitch_counts_per_rev: Annotated[int, Field(ge=1)] = PITCH_COUNTS_PER_REV
     yaw_counts_per_rev: Annotated[int, Field(ge=1)] = YAW_COUNTS_PER_REV
-    pitch_zero_deg: Finite = PITCH_REST_DEG  #: pitch at count 0 (the rest position) [deg]
-    pitch_sign: Literal[1, -1] = 1
-    yaw_sign: Literal[1, -1] = 1
+    #: pitch at count 0, the rig's rest angle on its stop [deg]: per rig (`heli rig check`)
+    pitch_zero_deg: Finite = PITCH_REST_DEG
+    #: −1: Quanser's standard wiring (K_EC_P < 0); `heli rig check` confirms both signs
+    pitch_sign: Literal[1, -1] = _CAL.pitch_sign  # type: ignore[assignment]
+    yaw_sign: Literal[1, -1] = _CAL.yaw_sign  # type: ignore[assignment]
     velocity_cutoff_hz: Positive = VELOCITY_CUTOFF_HZ  #: filtered derivative for the rates
 
-    def build(self):
-        from drivers.calibration import EncoderCalibration
-
+    def build(self) -> EncoderCalibration:
         return EncoderCalibration(
             self.pitch_counts_per_rev,
             self.yaw_counts_per_rev,
@@ -185,9 +189,19 @@ class QuanserConfig(_Section):
     analog_channels: tuple[_Channel, _Channel] = _CARD.analog_channels
     #: the card zeroes its outputs after this long without reload
     watchdog_s: Positive = _CARD.watchdog_s
-    #: motor volts per card volt (VoltPAQ ×1 or ×3): CHECK ON THE RIG, every voltage scales with it
-    amplifier_gain: Positive = _CARD.amplifier_gain
+    #: motor volts per card volt, per axis; no default: a quanser run without them is refused
+    #: (VoltPAQ-X2 at ×3: 3 and 3; UPM cables: pitch 5, yaw 3). Every voltage scales with them
+    pitch_amplifier_gain: Positive | None = _CARD.pitch_amplifier_gain
+    yaw_amplifier_gain: Positive | None = _CARD.yaw_amplifier_gain
     dac_range_v: Positive = _CARD.dac_range_v  #: the card's analog output range ± [V]
+    #: digital outputs to the amplifier's enable input, high while a run is armed
+    enable_channels: Annotated[tuple[_Channel, ...], Field(max_length=8)] = _CARD.enable_channels
+    #: the card's analog / digital output counts (all get a watchdog expiration state);
+    #: unset: asked from the card
+    analog_output_count: Annotated[int, Field(ge=2)] | None = _CARD.analog_output_count
+    digital_output_count: Annotated[int, Field(ge=0)] | None = _CARD.digital_output_count
+    #: set_card_specific_options at open (the Q8-USB's, as QUARC sets them); "" sets none
+    card_options: str = _CARD.card_options
 
     def build(self) -> QuanserCard:
         """The card's settings, key for field."""

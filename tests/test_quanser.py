@@ -2,34 +2,50 @@
 
 from __future__ import annotations
 
+import dataclasses
 import importlib.util
 import math
 import sys
+import time
 
 import numpy as np
 import pytest
 
 from drivers.base import RIG_LIMITS
-from drivers.calibration import PITCH_REST_RAD, EncoderCalibration
-from drivers.quanser import MISSING_SDK, QuanserCard, QuanserHILDriver
+from drivers.calibration import EncoderCalibration
+from drivers.quanser import MISSING_GAINS, MISSING_SDK, QuanserCard, QuanserHILDriver
 from heli_service import config
 from heli_service.errors import DriverError
 from heli_service.run.loop import run_experiment
-from tests.fake_quanser import Clock, FakeQuanserHardware, HILError
+from tests.fake_quanser import (
+    ERR_Q8_SERIES_EXPIRATIONS,
+    REST_PITCH_RAD,
+    Clock,
+    DigitalState,
+    FakeQuanserHardware,
+    HILError,
+)
 
 PERIOD = 1e-3
 PITCH_LSB = 2 * math.pi / 4096
 YAW_LSB = 2 * math.pi / 8192
+#: a VoltPAQ-X2 at gain 3 on both axes (Quanser's setup_heli_2d)
+VOLTPAQ = QuanserCard(pitch_amplifier_gain=3.0, yaw_amplifier_gain=3.0)
+
+
+def voltpaq(**kwargs) -> QuanserCard:
+    """The VoltPAQ rig's card with ``kwargs`` changed."""
+    return dataclasses.replace(VOLTPAQ, **kwargs)
 
 
 @pytest.fixture()
 def fake() -> FakeQuanserHardware:
-    return FakeQuanserHardware()
+    return FakeQuanserHardware(clock="manual")  # deterministic: card time passes in reads
 
 
 @pytest.fixture()
 def driver(fake: FakeQuanserHardware):
-    drv = QuanserHILDriver(hil_module=fake)
+    drv = QuanserHILDriver(VOLTPAQ, hil_module=fake)
     yield drv
     drv.close()
 
@@ -50,8 +66,14 @@ def spy_dtypes(fake: FakeQuanserHardware) -> list[tuple[str, tuple[str, ...]]]:
 
     names = (
         "write_analog",
+        "write_digital",
         "set_encoder_counts",
+        "set_encoder_quadrature_mode",
+        "set_analog_output_ranges",
+        "set_digital_directions",
+        "get_integer_property",
         "watchdog_set_analog_expiration_state",
+        "watchdog_set_digital_expiration_state",
         "task_create_encoder_reader",
         "task_read_encoder",
     )
@@ -62,54 +84,158 @@ def spy_dtypes(fake: FakeQuanserHardware) -> list[tuple[str, tuple[str, ...]]]:
 # --- opening ---------------------------------------------------------------------------------
 
 
-def test_open_makes_the_documented_calls_in_order(fake):
+def test_open_resets_and_arms_the_card_as_quarc_does(fake):
+    """[QUARC C] order; every analog output 0 V, every digital output tristate (Q8 rule)."""
     seen = spy_dtypes(fake)
-    drv = QuanserHILDriver(hil_module=fake)
-    card = fake.card
+    drv = QuanserHILDriver(voltpaq(enable_channels=(0,)), hil_module=fake)
+    card_ = fake.card
     # configured, but neither the watchdog nor the task runs before the first sample
-    assert card.call_names() == [
+    assert card_.call_names() == [
         "open",
+        "set_card_specific_options",
+        "watchdog_clear",
+        "get_integer_property",
+        "set_analog_output_ranges",
         "write_analog",
-        "set_encoder_counts",
         "watchdog_set_analog_expiration_state",
+        "set_digital_directions",
+        "write_digital",
+        "watchdog_set_digital_expiration_state",
+        "set_encoder_quadrature_mode",
+        "set_encoder_counts",
         "task_create_encoder_reader",
     ]
-    calls = dict(card.calls)
+    calls = dict(card_.calls)
     assert calls["open"] == {"card_type": "q8_usb", "card_identifier": "0"}
-    assert calls["write_analog"] == {"channels": [0, 1], "volts": [0.0, 0.0]}
-    assert calls["set_encoder_counts"] == {"channels": [0, 1], "counts": [0, 0]}
-    assert calls["watchdog_set_analog_expiration_state"] == {
-        "channels": [0, 1],
-        "volts": [0.0, 0.0],
+    # the options QUARC's generated q8_usb code sets, with its size argument (32)
+    assert calls["set_card_specific_options"] == {
+        "options": "update_rate=normal;decimation=1",
+        "size": 32,
     }
+    assert calls["get_integer_property"] == {"properties": [20, 22]}  # analog, digital outputs
+    all8 = list(range(8))  # a Q8-USB has 8 analog and 8 digital outputs
+    assert calls["set_analog_output_ranges"] == {
+        "channels": all8,
+        "minima": [-10.0] * 8,
+        "maxima": [10.0] * 8,
+    }
+    assert calls["write_analog"] == {"channels": all8, "volts": [0.0] * 8}
+    assert calls["watchdog_set_analog_expiration_state"] == {"channels": all8, "volts": [0.0] * 8}
+    assert calls["set_digital_directions"] == {"inputs": [], "outputs": [0]}
+    assert calls["write_digital"] == {"channels": [0], "values": [0]}  # amplifier off
+    assert calls["watchdog_set_digital_expiration_state"] == {
+        "channels": all8,
+        "states": [DigitalState.TRISTATE] * 8,
+    }
+    assert calls["set_encoder_quadrature_mode"] == {"channels": [0, 1], "modes": [4, 4]}  # X4
+    assert calls["set_encoder_counts"] == {"channels": [0, 1], "counts": [0, 0]}
     assert calls["task_create_encoder_reader"]["channels"] == [0, 1]
-    assert calls["task_create_encoder_reader"]["samples_in_buffer"] >= 1000 / 10
+    assert calls["task_create_encoder_reader"]["samples_in_buffer"] == 100  # ceil(0.1 f)
 
     drv.read()
-    names = card.call_names()
-    assert names[5:7] == ["watchdog_start", "task_start"]
-    calls = dict(card.calls)
+    names = card_.call_names()
+    assert names[13:16] == ["watchdog_start", "task_start", "write_digital"]
+    calls = dict(card_.calls[13:])
     assert calls["watchdog_start"] == {"timeout": 0.1}
     assert calls["task_start"] == {
         "clock": Clock.HARDWARE_CLOCK_0,
         "frequency": 1000.0,
-        "num_samples": fake.HIL.INFINITE,
+        "num_samples": 0x7FFFFFFF,  # HIL.INFINITE in Quanser's wrapper
     }
-    assert card.expiration_set_before_start
+    assert calls["write_digital"] == {"channels": [0], "values": [1]}  # amplifier on
+    assert card_.digital[0] == 1
     drv.write(1.0, 1.0)
     assert dict(seen) == {
         "write_analog": ("uint32", "float64"),
+        "write_digital": ("uint32", "int8"),
         "set_encoder_counts": ("uint32", "int32"),
+        "set_encoder_quadrature_mode": ("uint32", "int32"),
+        "set_analog_output_ranges": ("uint32", "float64", "float64"),
+        "set_digital_directions": ("uint32", "uint32"),
+        "get_integer_property": ("int32", "int32"),
         "watchdog_set_analog_expiration_state": ("uint32", "float64"),
+        "watchdog_set_digital_expiration_state": ("uint32", "int32"),
         "task_create_encoder_reader": ("uint32",),
         "task_read_encoder": ("int32",),
     }
+    drv.close()
+    assert card_.digital[0] == 0  # amplifier off again
+
+
+def test_output_counts_from_the_config_are_not_asked_from_the_card(fake):
+    QuanserHILDriver(voltpaq(analog_output_count=8, digital_output_count=8), hil_module=fake).close()
+    assert "get_integer_property" not in fake.card.call_names()
+
+
+@pytest.mark.parametrize("counts", [(2, 8), (8, 0)])
+def test_a_partial_expiration_setup_is_refused_by_a_q8_with_error_614(fake, counts):
+    """Told too few outputs, the driver leaves some without an expiration state: the Q8 says 614."""
+    drv = QuanserHILDriver(
+        voltpaq(analog_output_count=counts[0], digital_output_count=counts[1]), hil_module=fake
+    )
+    with pytest.raises(DriverError) as err:
+        drv.read()
+    msg = str(err.value)
+    assert f"(HIL error {ERR_Q8_SERIES_EXPIRATIONS})" in msg and "every analog and digital" in msg
+    assert "\n" not in msg
+    assert not fake.card.watchdog_running  # nothing left armed
+    drv.close()
+
+
+def test_amplifier_gains_are_required_in_one_line(fake):
+    for given in (QuanserCard(), QuanserCard(pitch_amplifier_gain=3.0)):
+        with pytest.raises(DriverError) as err:
+            QuanserHILDriver(given, hil_module=fake)
+        msg = str(err.value)
+        assert msg == MISSING_GAINS and "\n" not in msg
+        assert "pitch_amplifier_gain" in msg and "yaw_amplifier_gain" in msg
+        assert "VoltPAQ-X2" in msg and "pitch 3, yaw 3" in msg and "pitch 5" in msg
+    assert fake.card.open_count == 0
+
+
+def test_a_failed_task_start_leaves_the_watchdog_stopped(fake, monkeypatch):
+    drv = QuanserHILDriver(voltpaq(enable_channels=(0,)), hil_module=fake)
+
+    def broken(self, *args):
+        raise HILError(-1004)
+
+    monkeypatch.setattr(fake.HIL, "task_start", broken)
+    with pytest.raises(DriverError, match="starting the encoder task failed"):
+        drv.read()
+    card_ = fake.card
+    assert not card_.watchdog_running and not card_.watchdog_expired
+    assert card_.digital[0] == 0 and card_.motor_volts == (0.0, 0.0)
+    assert card_.call_names()[-5:] == [
+        "watchdog_start",
+        "watchdog_stop",
+        "watchdog_clear",
+        "write_analog",
+        "write_digital",
+    ]
+    drv.close()
+    assert not card_.closed_with_watchdog_running and not card_.closed_with_tasks
+
+
+def test_a_failed_enable_stops_task_and_watchdog(fake, monkeypatch):
+    drv = QuanserHILDriver(voltpaq(enable_channels=(0,)), hil_module=fake)
+    real = fake.HIL.write_digital
+
+    def refuse_high(self, channels, n, values):
+        if values.any():
+            raise HILError(-1005)
+        return real(self, channels, n, values)
+
+    monkeypatch.setattr(fake.HIL, "write_digital", refuse_high)
+    with pytest.raises(DriverError, match="enabling the amplifier failed"):
+        drv.start()
+    assert not fake.card.watchdog_running
+    assert not any(t.running for t in fake.card.tasks)
     drv.close()
 
 
 def test_nothing_runs_on_the_card_until_the_first_read(fake):
     """The loop may take long between opening the driver and its first sample."""
-    drv = QuanserHILDriver(hil_module=fake)
+    drv = QuanserHILDriver(VOLTPAQ, hil_module=fake)
     fake.card.advance(1.0)  # ten watchdog timeouts, ten task buffers
     assert not fake.card.watchdog_expired
     m = drv.read()
@@ -121,17 +247,17 @@ def test_nothing_runs_on_the_card_until_the_first_read(fake):
 
 def test_open_failure_is_one_line_naming_the_card(fake):
     with pytest.raises(DriverError) as err:
-        QuanserHILDriver(QuanserCard(card_id="7"), hil_module=fake)
+        QuanserHILDriver(voltpaq(card_id="7"), hil_module=fake)
     msg = str(err.value)
     assert "q8_usb #7" in msg and "could not be found" in msg and "\n" not in msg
 
 
 def test_a_failing_setup_step_releases_the_card(fake):
-    with pytest.raises(DriverError, match="writing 0 V failed"):
-        # a Q8-USB has 8 outputs
-        QuanserHILDriver(QuanserCard(analog_channels=(0, 9)), hil_module=fake)
+    with pytest.raises(DriverError, match="do not exist on a card with 8 outputs"):
+        # a Q8-USB has 8 analog outputs (the card says so)
+        QuanserHILDriver(voltpaq(analog_channels=(0, 9)), hil_module=fake)
     assert not fake.card.is_open
-    QuanserHILDriver(hil_module=fake).close()  # the card is free again
+    QuanserHILDriver(VOLTPAQ, hil_module=fake).close()  # the card is free again
 
 
 def test_missing_sdk_is_one_line(monkeypatch):
@@ -139,7 +265,7 @@ def test_missing_sdk_is_one_line(monkeypatch):
         pytest.skip("Quanser's SDK is installed here")
     monkeypatch.setitem(sys.modules, "quanser", None)  # and make sure it stays unimportable
     with pytest.raises(DriverError) as err:
-        QuanserHILDriver()
+        QuanserHILDriver(VOLTPAQ)
     msg = str(err.value)
     assert msg == MISSING_SDK
     assert "\n" not in msg and "Quanser SDK" in msg and "not on PyPI" in msg
@@ -149,10 +275,12 @@ def test_missing_sdk_is_one_line(monkeypatch):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"card": QuanserCard(watchdog_s=1e-3)}, "must be longer than one sample"),
-        ({"period_s": 0.0}, "period_s"),
-        ({"card": QuanserCard(amplifier_gain=1.0)}, "DAC range"),
-        ({"card": QuanserCard(encoder_channels=(1, 1))}, "two distinct"),
+        ({"card": voltpaq(watchdog_s=1e-3)}, "must be longer than one sample"),
+        ({"card": VOLTPAQ, "period_s": 0.0}, "period_s"),
+        ({"card": voltpaq(pitch_amplifier_gain=1.0)}, "pitch voltage limits .* DAC range"),
+        ({"card": voltpaq(yaw_amplifier_gain=1.0)}, "yaw voltage limits .* DAC range"),
+        ({"card": voltpaq(encoder_channels=(1, 1))}, "two distinct"),
+        ({"card": voltpaq(enable_channels=(2, 2))}, "enable_channels"),
     ],
 )
 def test_bad_parameters_are_refused_before_touching_the_card(fake, kwargs, match):
@@ -166,26 +294,29 @@ def test_bad_parameters_are_refused_before_touching_the_card(fake, kwargs, match
 
 def test_counts_are_zeroed_at_rest_and_converted_to_angles(fake, driver):
     m = driver.read()
-    assert m.pitch == pytest.approx(PITCH_REST_RAD) and m.yaw == 0.0  # power-on counts cleared
+    assert m.pitch == pytest.approx(REST_PITCH_RAD) and m.yaw == 0.0  # power-on counts cleared
     assert fake.card.counts(0) == 0 and fake.card.counts(1) == 0
     driver.write(0.0, 0.0)
     fake.card.state = (0.0, 0.5, 0.0, 0.0)  # lift the nose to horizontal, turn 0.5 rad
     m = driver.read()
-    assert fake.card.counts(0) == round(40.5 / 360 * 4096)  # nose up: counts up (sign +1)
+    # Quanser's wiring (K_EC_P = -2π/4096): nose up 40.5° makes the counts fall by 460.8
+    assert fake.card.counts(0) == -461
+    assert fake.card.counts(1) == round(0.5 * 8192 / (2 * math.pi))
     assert m.pitch == pytest.approx(0.0, abs=PITCH_LSB / 2)
     assert m.yaw == pytest.approx(0.5, abs=YAW_LSB / 2)
     assert m.pitch_rate > 0 and m.yaw_rate > 0  # filtered derivative of the jump
 
 
 def test_reversed_encoder_wiring_is_a_calibration_sign():
-    cal = EncoderCalibration(pitch_sign=-1, yaw_sign=-1)
-    fake = FakeQuanserHardware(calibration=cal)
-    drv = QuanserHILDriver(calibration=cal, hil_module=fake)
+    # both encoders wired opposite to Quanser's standard: the config's signs say so
+    fake = FakeQuanserHardware(clock="manual", encoder_signs=(-1, -1))
+    cal = EncoderCalibration(pitch_sign=1, yaw_sign=-1)
+    drv = QuanserHILDriver(VOLTPAQ, calibration=cal, hil_module=fake)
     drv.read()
     drv.write(0.0, 0.0)
     fake.card.state = (math.radians(-20.0), -1.0, 0.0, 0.0)
     m = drv.read()
-    assert fake.card.counts(0) < 0 and fake.card.counts(1) > 0
+    assert fake.card.counts(0) > 0 and fake.card.counts(1) > 0
     assert m.pitch == pytest.approx(math.radians(-20.0), abs=PITCH_LSB / 2)
     assert m.yaw == pytest.approx(-1.0, abs=YAW_LSB / 2)
     drv.close()
@@ -205,7 +336,7 @@ def test_a_helicopter_at_rest_stays_there_at_zero_volts(fake, driver):
     for _ in range(200):
         m = driver.read()
         driver.write(0.0, 0.0)
-    assert m.pitch == pytest.approx(PITCH_REST_RAD) and m.pitch_rate == 0.0
+    assert m.pitch == pytest.approx(REST_PITCH_RAD) and m.pitch_rate == 0.0
 
 
 # --- outputs ---------------------------------------------------------------------------------
@@ -240,10 +371,9 @@ def test_the_watchdog_is_reloaded_every_sample(fake, driver):
     assert driver.stats()["watchdog_reloads"] == 300
 
 
-@pytest.mark.parametrize("write_when_expired", ["ignore", "error"])
-def test_a_stalled_host_is_stopped_by_the_cards_watchdog(write_when_expired):
-    fake = FakeQuanserHardware(write_when_expired=write_when_expired)
-    drv = QuanserHILDriver(hil_module=fake)
+def test_a_stalled_host_is_stopped_by_the_cards_watchdog():
+    fake = FakeQuanserHardware(clock="manual", amp_enable_channel=0)
+    drv = QuanserHILDriver(voltpaq(enable_channels=(0,)), hil_module=fake)
     card = fake.card
     for _ in range(10):
         drv.read()
@@ -253,17 +383,32 @@ def test_a_stalled_host_is_stopped_by_the_cards_watchdog(write_when_expired):
     assert card.watchdog_expired
     assert card.watchdog_expired_at == pytest.approx(t_last + 0.1)
     assert card.applied[-1] == pytest.approx((t_last + 0.1, 0.0, 0.0))  # zeroed by the card
+    assert card.digital[0] is None  # the enable line tristated: the amplifier is off
     with pytest.raises(DriverError, match="the card's watchdog expired: outputs were zeroed"):
         drv.write(20.0, 10.0)
     assert card.motor_volts == (0.0, 0.0)
     drv.safe()  # the card holds 0 V in watchdog mode: nothing to report
     assert card.motor_volts == (0.0, 0.0)
     drv.close()
-    assert not card.is_open and card.applied[-1][1:] == (0.0, 0.0)
+    assert not card.is_open and card.applied[-1][1:] == (0.0, 0.0) and card.digital[0] == 0
+
+
+def test_the_fake_cards_clock_runs_while_the_host_computes():
+    """Wall-clock card: time spent between reads counts (not only time blocked in a read)."""
+    fake = FakeQuanserHardware()  # clock="wall", the default
+    drv = QuanserHILDriver(VOLTPAQ, hil_module=fake)
+    for _ in range(5):
+        drv.read()
+        drv.write(5.0, 0.0)
+    time.sleep(0.15)  # a host stuck in its own computation for longer than the 0.1 s timeout
+    with pytest.raises(DriverError, match="watchdog expired"):
+        drv.write(5.0, 0.0)
+    assert fake.card.watchdog_expired  # the reload found it expired: no output was written
+    drv.close()
 
 
 def test_falling_behind_the_card_overflows_the_task_buffer(fake):
-    drv = QuanserHILDriver(QuanserCard(watchdog_s=1.0), hil_module=fake)
+    drv = QuanserHILDriver(voltpaq(watchdog_s=1.0), hil_module=fake)
     drv.read()
     drv.write(0.0, 0.0)
     fake.card.advance(0.2)  # 200 samples taken, the buffer holds 100
@@ -276,7 +421,7 @@ def test_falling_behind_the_card_overflows_the_task_buffer(fake):
 
 
 def test_close_writes_zero_and_releases_everything(fake):
-    drv = QuanserHILDriver(hil_module=fake)
+    drv = QuanserHILDriver(VOLTPAQ, hil_module=fake)
     drv.read()
     drv.write(15.0, -8.0)
     card = fake.card
@@ -286,10 +431,10 @@ def test_close_writes_zero_and_releases_everything(fake):
     assert tail == [
         "write_analog",
         "task_stop",
-        "task_delete",
         "watchdog_stop",
         "watchdog_clear",
         "write_analog",
+        "task_delete",
         "close",
     ]
     assert not card.is_open and not card.watchdog_running
@@ -302,7 +447,7 @@ def test_close_writes_zero_and_releases_everything(fake):
         drv.read()
     with pytest.raises(DriverError, match="closed"):
         drv.write(1.0, 1.0)
-    QuanserHILDriver(hil_module=fake).close()  # the card can be opened again
+    QuanserHILDriver(VOLTPAQ, hil_module=fake).close()  # the card can be opened again
 
 
 def test_safe_is_silent_only_when_the_card_is_gone(fake, driver, monkeypatch):
@@ -352,6 +497,7 @@ def test_the_fake_checks_buffer_types_like_the_documented_api(fake):
 def test_the_fake_watchdog_follows_quanser_semantics(fake):
     card = fake.HIL("q8_usb", "0")
     chans = np.array([0, 1], dtype=np.uint32)
+    all8 = np.arange(8, dtype=np.uint32)
     card.write_analog(chans, 2, np.array([2.0, 1.0]))
     card.watchdog_start(0.05)  # no expiration state: a Q8 leaves the outputs alone on expiry
     assert card.watchdog_reload() is True
@@ -361,15 +507,33 @@ def test_the_fake_watchdog_follows_quanser_semantics(fake):
     card.watchdog_stop()
     assert card.watchdog_is_expired()  # stopping does not clear
     card.watchdog_clear()
+    # some outputs only: error 614 (Q8-series); non-zero / non-tristate states: 601 / 602
     card.watchdog_set_analog_expiration_state(chans, 2, np.zeros(2))
+    with pytest.raises(HILError) as err:
+        card.watchdog_start(0.05)
+    assert err.value.error_code == -614
+    with pytest.raises(HILError) as err:
+        card.watchdog_set_analog_expiration_state(chans, 2, np.array([1.0, 0.0]))
+    assert err.value.error_code == -601
+    with pytest.raises(HILError) as err:
+        card.watchdog_set_digital_expiration_state(all8, 8, np.zeros(8, dtype=np.int32))
+    assert err.value.error_code == -602
+    card.watchdog_set_analog_expiration_state(all8, 8, np.zeros(8))
+    with pytest.raises(HILError) as err:  # analog complete, digital not
+        card.watchdog_start(0.05)
+    assert err.value.error_code == -614
+    card.watchdog_set_digital_expiration_state(all8, 8, np.full(8, 2, dtype=np.int32))
     card.watchdog_start(0.05)
     fake.card.advance(0.06)
     assert fake.card.motor_volts == (0.0, 0.0)
-    card.write_analog(chans, 2, np.array([2.0, 1.0]))  # ignored in watchdog mode
-    assert fake.card.motor_volts == (0.0, 0.0) and len(fake.card.ignored_writes) == 1
+    with pytest.raises(HILError):  # refused in watchdog mode ("will not succeed")
+        card.write_analog(chans, 2, np.array([2.0, 1.0]))
+    assert fake.card.motor_volts == (0.0, 0.0) and fake.card.refused_writes == 1
+    card.watchdog_stop()
     card.watchdog_clear()
     card.write_analog(chans, 2, np.array([2.0, 1.0]))
     assert fake.card.motor_volts == (6.0, 3.0)
+    assert card.INFINITE == 0x7FFFFFFF
     card.close()
 
 
@@ -377,21 +541,21 @@ def test_the_fake_watchdog_follows_quanser_semantics(fake):
 
 
 def test_a_closed_loop_run_on_the_fake_card():
-    fake = FakeQuanserHardware()
-    drv = QuanserHILDriver(hil_module=fake)
-    cfg = config.load(overrides={"run.duration_s": 3.0, "run.x0": [PITCH_REST_RAD, 0, 0, 0]})
+    fake = FakeQuanserHardware(clock="manual")  # as fast as the host can (not real time)
+    drv = QuanserHILDriver(VOLTPAQ, hil_module=fake)
+    cfg = config.load(overrides={"run.duration_s": 3.0, "run.x0": [REST_PITCH_RAD, 0, 0, 0]})
     result = run_experiment(cfg, driver=drv)
     card = fake.card
     assert result.status == "completed", result.reason
     assert len(result.samples) == 3000
-    assert result.column("pitch")[0] == pytest.approx(PITCH_REST_RAD)  # starts on the stop
+    assert result.column("pitch")[0] == pytest.approx(REST_PITCH_RAD)  # starts on the stop
     applied = np.array(card.applied)
     assert np.all(np.abs(applied[:, 1]) <= 24.0 + 1e-9)
     assert np.all(np.abs(applied[:, 2]) <= 15.0 + 1e-9)
     assert np.abs(applied[:, 1]).max() == pytest.approx(24.0)  # lifting off saturates
     assert tuple(applied[-1, 1:]) == (0.0, 0.0)  # safe() at the end of the run
     assert len(card.reload_times) == 3000 and card.max_reload_gap_s() == pytest.approx(PERIOD)
-    assert not card.watchdog_expired and not card.ignored_writes
+    assert not card.watchdog_expired and not card.refused_writes
     # tracking from rest: e(0) = -0.71 rad; measured max |e| after 2.5 s ≈ 0.9 mrad (pitch)
     # and 0.5 mrad (yaw), i.e. within about one encoder count
     late = result.column("time_s") >= 2.5

@@ -50,7 +50,7 @@ def _root(
 
 
 def _register() -> None:
-    from heli_service.cli import devices, run, service, view
+    from heli_service.cli import devices, rig, run, service, view
 
     for command in (
         run.run,
@@ -66,6 +66,7 @@ def _register() -> None:
         view.view,
     ):
         app.command()(command)
+    app.add_typer(rig.rig_app, name="rig")
 
 
 _register()

@@ -32,13 +32,14 @@ from heli_service.cli.common import (
     out,
     say_error,
     say_note,
+    say_warning,
     stop_on_signals,
 )
 from heli_service.errors import ConfigError
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
 from heli_service.run.loop import RunControl, run_experiment
 from heli_service.run.result import RunResult, new_run_info
-from heli_service.run.schema import EventKind, Status
+from heli_service.run.schema import EventKind, PlantKind, Status
 
 
 def _install_signal_handlers(control: RunControl) -> None:
@@ -59,9 +60,23 @@ def execute(
     show_progress: bool,
     recording: bool = True,
     stream_urls: tuple[str, ...] = (),
+    config_file: Path | None = None,
 ) -> RunResult:
-    """Run one experiment, recorded as configured (unless ``recording`` is False)."""
+    """Run one experiment, recorded as configured (unless ``recording`` is False).
+
+    A quanser run whose rig and config (``config_file``) have no passed ``heli rig check``
+    says so in one loud line and in its events.
+    """
     from heli_service.record.writer import Recorder
+
+    warnings: list[tuple[EventKind, str]] = []
+    if cfg.plant.kind is PlantKind.QUANSER:
+        from heli_service.run.rig_check import check_path, unchecked_reason
+
+        unchecked = unchecked_reason(cfg, check_path(config_file))
+        if unchecked is not None:
+            say_warning(unchecked)
+            warnings.append((EventKind.RIG_CHECK, unchecked))
 
     info = new_run_info(cfg, cfg.plant.kind)
     taps = []
@@ -96,7 +111,13 @@ def execute(
             progress.update(task, completed=done, total=total)
 
         return run_experiment(
-            cfg, taps=taps, control=control, progress=report, info=info, notice=say_note
+            cfg,
+            taps=taps,
+            control=control,
+            progress=report,
+            info=info,
+            notice=say_note,
+            warnings=warnings,
         )
 
 
@@ -158,7 +179,13 @@ def run(
     if view:
         live, sinks = _start_live_view(web, view_port, view_grpc_port)
     try:
-        result = execute(cfg, record=record, show_progress=not as_json, stream_urls=sinks)
+        result = execute(
+            cfg,
+            record=record,
+            show_progress=not as_json,
+            stream_urls=sinks,
+            config_file=config_file,
+        )
         print_result(result, as_json)
         if live is not None:
             _serve_until_interrupted(live)

@@ -156,6 +156,7 @@ EVENT_LEVELS: Mapping[EventKind, str] = {
     EventKind.FAULT: "ERROR",
     EventKind.ESTOP: "ERROR",
     EventKind.FUNNEL: "WARN",
+    EventKind.RIG_CHECK: "WARN",
     EventKind.SATURATION: "DEBUG",
 }
 

@@ -431,6 +431,7 @@ def run_experiment(
     progress: Callable[[int, int], None] | None = None,
     info: RunInfo | None = None,
     notice: Callable[[str], None] | None = None,
+    warnings: Sequence[tuple[EventKind, str]] = (),
 ) -> RunResult:
     """Run one experiment to its end (or until stopped) and return its result.
 
@@ -451,6 +452,9 @@ def run_experiment(
     notice:
         Called with one line for what the user should know before the run goes on (a real-
         time priority that was refused); the line is also an event of the run.
+    warnings:
+        (kind, line) events the run starts with, which the caller has already told the user
+        (a quanser run without a passed rig check: ``EventKind.RIG_CHECK``).
     """
     check_start(cfg)
     control = control or RunControl()
@@ -475,6 +479,8 @@ def run_experiment(
         duration_s=cfg.run.duration_s,
         rate_hz=cfg.run.rate_hz,
     )
+    for kind, line in warnings:
+        run.log.emit(0, 0.0, kind, line)
     try:
         with _paced(cfg, run.log, notice) as pacer:
             run.samples(pacer, progress)

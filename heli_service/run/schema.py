@@ -138,6 +138,7 @@ class EventKind(StrEnum):
     REALTIME = "realtime"  #: a real-time priority that was refused
     DRIVER = "driver"  #: the link's counters
     RECORDER = "recorder"  #: the recording was lost: error, partial (the file left), bytes
+    RIG_CHECK = "rig_check"  #: a quanser run with no passed `heli rig check`: path
 
 
 class Status(StrEnum):

@@ -1,0 +1,85 @@
+"""``heli rig check``: commission a Quanser rig (signs, rest angle, motors) before any run."""
+
+from __future__ import annotations
+
+import sys
+from typing import Annotated
+
+import typer
+
+from heli_service.cli.common import (
+    EXIT_RUN_FAILED,
+    ConfigOpt,
+    SetOpt,
+    YesOpt,
+    confirm_hardware,
+    experiment_config,
+    out,
+    say_error,
+)
+
+rig_app = typer.Typer(help="Commission a rig before controller runs.", no_args_is_help=True)
+
+
+class StdinOperator:
+    """The operator at a terminal: instructions on stdout, live angles, answers from stdin."""
+
+    def __init__(self) -> None:
+        self._live = sys.stdout.isatty()
+
+    def say(self, line: str) -> None:
+        if self._live:
+            print("\r\033[K", end="")
+        print(line, flush=True)
+
+    def show(self, pitch_deg: float, yaw_deg: float) -> None:
+        if self._live:  # a pipe (a scripted session) gets the instructions, not 10 lines/s
+            print(f"\r\033[K  pitch {pitch_deg:+7.2f}°   yaw {yaw_deg:+8.2f}°", end="", flush=True)
+
+    def ask(self, question: str) -> bool:
+        self.say(f"{question} [y/N]")
+        line = sys.stdin.readline()
+        return line.strip().lower() in ("y", "yes")
+
+
+@rig_app.command("check")
+def check(
+    config_file: ConfigOpt = None,
+    set_: SetOpt = None,
+    yes: YesOpt = False,
+    pitch_pulse_v: Annotated[
+        float,
+        typer.Option(
+            help="Pitch pulse [V]; must exceed the ~9.4 V that holds the body on its rest.",
+            min=0,
+            max=24,
+        ),
+    ] = 12.0,
+    yaw_pulse_v: Annotated[float, typer.Option(help="Yaw pulse [V].", min=0, max=15)] = 2.0,
+    pulse_s: Annotated[
+        float, typer.Option(help="Length of each pulse [s].", min=0.01, max=1)
+    ] = 0.3,
+) -> None:
+    """Check a Quanser rig by hand and with short motor pulses; remember the result.
+
+    Start with the body resting on its stop (the encoders are zeroed there). The result goes
+    to <config>.rig-check.json next to the config (rig-check.json without one); quanser runs
+    whose rig and config match no passed check say so.
+    """
+    from heli_service.run.plant import open_plant
+    from heli_service.run.rig_check import CheckSettings, check_path, remember, run_check
+
+    cfg = experiment_config(config_file, set_, plant="quanser")
+    confirm_hardware(cfg, yes)
+    settings = CheckSettings(pitch_pulse_v=pitch_pulse_v, yaw_pulse_v=yaw_pulse_v, pulse_s=pulse_s)
+    driver = open_plant(cfg)
+    try:
+        result = run_check(driver, cfg, StdinOperator(), settings)
+    finally:
+        driver.close()
+    path = check_path(config_file)
+    remember(path, cfg, result)
+    if not result.passed:
+        say_error(f"rig check failed: {result.reason}")
+        raise typer.Exit(EXIT_RUN_FAILED)
+    out.print(f"rig check passed: {result.reason}; remembered in {path}")

@@ -1,0 +1,365 @@
+"""Commissioning a Quanser rig (``heli rig check``): signs, rest angle and motors, before any run.
+
+A new rig, or a config changed in what identifies the rig (card, channels, signs, gains, rest
+angle), is checked once before a controller drives it:
+
+1. **By hand, at 0 V with the watchdog armed**: the operator lifts the nose to horizontal
+   (a spirit level on the arm) and holds it; the pitch reading must have *risen* (else the
+   pitch encoder's sign is wrong) and read about 0° (else the rest angle is not the config's:
+   the line says what it is). Then a quarter turn of yaw by hand, either way: the operator
+   confirms the reading is about ±90° (counts per revolution).
+2. **Short pulses, on confirmation**: +``pitch_pulse_v`` on the pitch motor for ``pulse_s``
+   must lift the nose, +``yaw_pulse_v`` on the yaw motor must turn yaw positive. A pitch pulse
+   has to exceed the weight at rest (m·g·l·cos θ_rest / Kpp ≈ 9.4 V with Quanser's parameters),
+   so it is larger than the yaw one; both are short and the body falls back onto its stop.
+
+The result is remembered in a small JSON file next to the config (:func:`check_path`): date,
+card, signs, gains, rest angle; a quanser run whose rig and config match no passed check says
+so (:func:`unchecked_reason`). The CLI (``heli_service/cli/rig.py``) is a thin layer over
+:func:`run_check`; the operator is anything with ``say`` / ``show`` / ``ask``.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import math
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+from drivers.base import Measurement
+from heli_service.config import Config
+from heli_service.errors import DriverError
+
+CHECK_SUFFIX = ".rig-check.json"
+DEFAULT_CHECK_FILE = Path("rig-check.json")  #: where the check of a config-less run lives
+
+
+def check_path(config_file: Path | None) -> Path:
+    """Where the rig check of ``config_file`` is remembered: ``<config>.rig-check.json``
+    beside it (``rig.toml`` → ``rig.rig-check.json``), or ``./rig-check.json`` without one."""
+    if config_file is None:
+        return DEFAULT_CHECK_FILE
+    return config_file.with_name(config_file.stem + CHECK_SUFFIX)
+
+
+def rig_facts(cfg: Config) -> dict[str, Any]:
+    """What identifies the rig and its config for a check: a change in any of them needs a new one."""
+    card, cal = cfg.plant.quanser, cfg.plant.calibration
+    return {
+        "card_type": card.card_type,
+        "card_id": card.card_id,
+        "encoder_channels": list(card.encoder_channels),
+        "analog_channels": list(card.analog_channels),
+        "enable_channels": list(card.enable_channels),
+        "pitch_amplifier_gain": card.pitch_amplifier_gain,
+        "yaw_amplifier_gain": card.yaw_amplifier_gain,
+        "pitch_sign": cal.pitch_sign,
+        "yaw_sign": cal.yaw_sign,
+        "rest_angle_deg": cal.pitch_zero_deg,
+        "pitch_counts_per_rev": cal.pitch_counts_per_rev,
+        "yaw_counts_per_rev": cal.yaw_counts_per_rev,
+    }
+
+
+def unchecked_reason(cfg: Config, path: Path) -> str | None:
+    """None if ``path`` holds a passed check of this rig and config, else the one loud line."""
+    try:
+        record = json.loads(path.read_text())
+    except FileNotFoundError:
+        why = f"no {path}"
+    except (OSError, ValueError) as exc:
+        why = f"{path} is unreadable ({exc})"
+    else:
+        if not isinstance(record, dict) or not record.get("passed"):
+            why = f"the last check in {path} failed"
+        elif record.get("rig") != rig_facts(cfg):
+            why = f"the rig or config changed since the check in {path}"
+        else:
+            return None
+    return (
+        f"NO PASSED RIG CHECK for this rig and config ({why}): signs, gains and rest angle are"
+        " unconfirmed; run `heli rig check` with this config first"
+    )
+
+
+# --- the check ----------------------------------------------------------------------------------
+
+
+class Operator(Protocol):
+    """The person at the rig: told things, shown live angles, asked yes/no questions."""
+
+    def say(self, line: str) -> None:
+        """An instruction or a result."""
+        ...
+
+    def show(self, pitch_deg: float, yaw_deg: float) -> None:
+        """The live angles [deg] (called often while the check waits for a move)."""
+        ...
+
+    def ask(self, question: str) -> bool:
+        """A yes/no question (blocks until answered; no answer is no)."""
+        ...
+
+
+@dataclass(frozen=True, slots=True)
+class CheckSettings:
+    """How the check judges the moves and how hard it pulses (angles in deg, times in s)."""
+
+    pitch_pulse_v: float = 12.0  #: must exceed the ~9.4 V that holds the body on its stop
+    yaw_pulse_v: float = 2.0
+    pulse_s: float = 0.3
+    moved_deg: float = 10.0  #: a hand move is seen once an angle left its start by this much
+    still_deg: float = 0.5  #: ... and held once it stays within this for ``still_s``
+    still_s: float = 1.0
+    horizontal_tol_deg: float = 3.0  #: |pitch| held horizontal must read within this
+    back_tol_deg: float = 2.0  #: back at rest / yaw back near its start
+    pulse_moved_deg: float = 0.5  #: a pulse must move its axis at least this much
+    settle_s: float = 1.0  #: wait after each pulse for the body to come to rest
+    timeout_s: float = 120.0  #: card time a hand move may take
+
+
+@dataclass
+class CheckResult:
+    """How the check ended: passed, or the one line saying what is wrong; what it measured."""
+
+    passed: bool
+    reason: str
+    measured: dict[str, float] = field(default_factory=dict)
+
+
+class CheckFailed(Exception):
+    """A step of the check found the rig or config wrong (the message is the one line)."""
+
+
+class _Hold:
+    """Reads every sample and writes ``command`` (0 V unless a pulse), on its own thread.
+
+    The card's watchdog needs a write every sample, also while the operator reads a question.
+    """
+
+    def __init__(self, driver: Any) -> None:
+        self.driver = driver
+        self.command = (0.0, 0.0)
+        self.latest: Measurement | None = None
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._new = threading.Condition()
+        self._thread = threading.Thread(target=self._run, name="rig-check-hold", daemon=True)
+
+    def __enter__(self) -> _Hold:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.command = (0.0, 0.0)
+        self._stop.set()
+        self._thread.join(5.0)
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                m = self.driver.read()
+                self.driver.write(*self.command)
+                with self._new:
+                    self.latest = m
+                    self._new.notify_all()
+        except BaseException as exc:  # reported to the check's thread
+            self.error = exc
+            with self._new:
+                self._new.notify_all()
+
+    def next(self) -> Measurement:
+        """The next sample after the last one returned (blocks)."""
+        with self._new:
+            last = self.latest
+            while self.latest is last and self.error is None:
+                self._new.wait(1.0)
+        if self.error is not None:
+            raise DriverError(f"the rig check lost the card: {self.error}")
+        assert self.latest is not None
+        return self.latest
+
+
+def _deg(rad: float) -> float:
+    return math.degrees(rad)
+
+
+def _wait(
+    hold: _Hold,
+    operator: Operator,
+    settings: CheckSettings,
+    moved: Callable[[Measurement], bool],
+    what: str,
+) -> Measurement:
+    """Wait until ``moved`` holds and the body is then still for ``still_s``; the still sample."""
+    m = hold.next()
+    t_end = m.time_s + settings.timeout_s
+    still_from: Measurement | None = None
+    shown = -math.inf
+    still = math.radians(settings.still_deg)
+    while True:
+        m = hold.next()
+        if m.time_s - shown >= 0.1:
+            operator.show(_deg(m.pitch), _deg(m.yaw))
+            shown = m.time_s
+        if not moved(m):
+            still_from = None
+        elif (
+            still_from is None
+            or abs(m.pitch - still_from.pitch) > still
+            or abs(m.yaw - still_from.yaw) > still
+        ):
+            still_from = m
+        elif m.time_s - still_from.time_s >= settings.still_s:
+            return m
+        if m.time_s > t_end:
+            raise CheckFailed(f"no {what} seen within {settings.timeout_s:g} s")
+
+
+def _pulse(
+    hold: _Hold, settings: CheckSettings, volts: tuple[float, float]
+) -> tuple[Measurement, Measurement]:
+    """Apply ``volts`` for ``pulse_s``, then 0 V for ``settle_s``: (sample before, extreme after)."""
+    start = hold.next()
+    hold.command = volts
+    axis = 0 if volts[0] else 1
+    extreme = start
+    try:
+        while True:
+            m = hold.next()
+            if abs((m.pitch, m.yaw)[axis] - (start.pitch, start.yaw)[axis]) > abs(
+                (extreme.pitch, extreme.yaw)[axis] - (start.pitch, start.yaw)[axis]
+            ):
+                extreme = m
+            if m.time_s - start.time_s >= settings.pulse_s and hold.command != (0.0, 0.0):
+                hold.command = (0.0, 0.0)
+            if m.time_s - start.time_s >= settings.pulse_s + settings.settle_s:
+                return start, extreme
+    finally:
+        hold.command = (0.0, 0.0)
+
+
+def run_check(
+    driver: Any, cfg: Config, operator: Operator, settings: CheckSettings = CheckSettings()
+) -> CheckResult:
+    """Commission the rig behind ``driver`` (a Quanser driver opened on ``cfg``; see the module).
+
+    The driver must have been opened with the body resting on its stop (the encoders are
+    zeroed there). Returns the result; a lost card is a :class:`DriverError`.
+    """
+    cal = cfg.plant.calibration
+    rest = math.radians(cal.pitch_zero_deg)
+    measured: dict[str, float] = {}
+    moved = math.radians(settings.moved_deg)
+    try:
+        with _Hold(driver) as hold:
+            first = hold.next()
+            operator.say(
+                f"armed at 0 V; pitch {_deg(first.pitch):+.1f}° (rest {cal.pitch_zero_deg:+.1f}°),"
+                f" yaw {_deg(first.yaw):+.1f}°"
+            )
+            # 1. pitch by hand: sign and rest angle
+            operator.say(
+                "1/4 Lift the nose by hand to horizontal (a spirit level on the arm) and hold it"
+                " still."
+            )
+            held = _wait(
+                hold, operator, settings, lambda m: abs(m.pitch - rest) > moved, "pitch lift"
+            )
+            measured["pitch_horizontal_deg"] = _deg(held.pitch)
+            if not operator.ask(
+                f"Is the body horizontal now (pitch reads {_deg(held.pitch):+.1f}°)?"
+            ):
+                raise CheckFailed("the operator did not confirm the horizontal pose")
+            if held.pitch < rest:
+                raise CheckFailed(
+                    f"lifting the nose made pitch fall to {_deg(held.pitch):+.1f}°, below the rest"
+                    f" {cal.pitch_zero_deg:+.1f}°: the pitch encoder's sign is wrong; set"
+                    f" plant.calibration.pitch_sign = {-cal.pitch_sign}"
+                )
+            if abs(_deg(held.pitch)) > settings.horizontal_tol_deg:
+                actual = cal.pitch_zero_deg - _deg(held.pitch)
+                raise CheckFailed(
+                    f"held horizontal, pitch reads {_deg(held.pitch):+.1f}°: this rig rests at"
+                    f" about {actual:+.1f}°, not {cal.pitch_zero_deg:+.1f}°; set"
+                    f" plant.calibration.pitch_zero_deg = {actual:.1f}"
+                )
+            operator.say("2/4 Put the nose back down on its rest and let go.")
+            back = math.radians(settings.back_tol_deg)
+            _wait(hold, operator, settings, lambda m: abs(m.pitch - rest) < back, "return to rest")
+            # 2. yaw by hand: counts per revolution
+            yaw0 = hold.next().yaw
+            operator.say("3/4 Turn the body by hand a quarter turn (either way) and hold it still.")
+            turned = _wait(
+                hold, operator, settings, lambda m: abs(m.yaw - yaw0) > 3 * moved, "yaw turn"
+            )
+            measured["yaw_quarter_turn_deg"] = _deg(turned.yaw - yaw0)
+            if not operator.ask(
+                f"Is that a quarter turn (yaw reads {_deg(turned.yaw - yaw0):+.1f}°, ±90° expected)?"
+            ):
+                raise CheckFailed(
+                    f"a quarter turn read {_deg(turned.yaw - yaw0):+.1f}° of yaw, not ±90°: check"
+                    " plant.calibration.yaw_counts_per_rev and the encoder's quadrature (X4)"
+                )
+            operator.say("   Turn it back near where it started and let go.")
+            _wait(hold, operator, settings, lambda m: abs(m.yaw - yaw0) < 3 * back, "yaw return")
+            # 3. pulses: each motor moves its axis the positive way
+            if not operator.ask(
+                f"4/4 Hands off, body on its rest: pulse pitch +{settings.pitch_pulse_v:g} V and yaw"
+                f" +{settings.yaw_pulse_v:g} V for {settings.pulse_s:g} s each now?"
+            ):
+                raise CheckFailed("the operator did not allow the motor pulses")
+            before, after = _pulse(hold, settings, (settings.pitch_pulse_v, 0.0))
+            rise = _deg(after.pitch - before.pitch)
+            measured["pitch_pulse_rise_deg"] = rise
+            operator.say(f"   pitch pulse: {rise:+.1f}°")
+            if rise < settings.pulse_moved_deg:
+                raise CheckFailed(
+                    f"+{settings.pitch_pulse_v:g} V on the pitch motor moved pitch {rise:+.1f}°,"
+                    " not up: the pitch motor is wired backwards (swap its leads) or its"
+                    " amplifier is off or its gain far too low"
+                )
+            before, after = _pulse(hold, settings, (0.0, settings.yaw_pulse_v))
+            turn = _deg(after.yaw - before.yaw)
+            measured["yaw_pulse_turn_deg"] = turn
+            operator.say(f"   yaw pulse: {turn:+.1f}°")
+            if turn < settings.pulse_moved_deg:
+                raise CheckFailed(
+                    f"+{settings.yaw_pulse_v:g} V on the yaw motor moved yaw {turn:+.1f}°, not"
+                    " the positive way: the yaw motor and encoder disagree (swap the yaw motor's"
+                    f" leads, or set plant.calibration.yaw_sign = {-cal.yaw_sign}) or its"
+                    " amplifier is off"
+                )
+    except CheckFailed as failed:
+        return CheckResult(False, str(failed), measured)
+    return CheckResult(True, "signs, rest angle and motor directions confirmed", measured)
+
+
+def remember(path: Path, cfg: Config, result: CheckResult, now: dt.datetime | None = None) -> None:
+    """Write the check's result next to the config (date, card, signs, gains, rest angle)."""
+    now = now or dt.datetime.now(dt.UTC)
+    record = {
+        "date": now.isoformat(timespec="seconds"),
+        "card": f"{cfg.plant.quanser.card_type} #{cfg.plant.quanser.card_id}",
+        "passed": result.passed,
+        "reason": result.reason,
+        "rig": rig_facts(cfg),
+        "measured": result.measured,
+    }
+    path.write_text(json.dumps(record, indent=2) + "\n")
+
+
+__all__ = [
+    "CheckResult",
+    "CheckSettings",
+    "Operator",
+    "check_path",
+    "remember",
+    "rig_facts",
+    "run_check",
+    "unchecked_reason",
+]
