@@ -170,6 +170,12 @@ class QuanserCard:
         return f"Quanser {self.card_type} #{self.card_id}"
 
 
+def require_gains(card: QuanserCard) -> None:
+    """Refuse (one line) a card whose amplifier gains are not set: they have no default."""
+    if card.pitch_amplifier_gain is None or card.yaw_amplifier_gain is None:
+        raise DriverError(MISSING_GAINS)
+
+
 class QuanserHILDriver:
     """The 2-DOF helicopter on a Quanser HIL card (see the module docstring).
 
@@ -203,8 +209,7 @@ class QuanserHILDriver:
     ) -> None:
         if not (math.isfinite(period_s) and period_s > 0):
             raise DriverError(f"period_s must be a positive number of seconds, got {period_s}")
-        if card.pitch_amplifier_gain is None or card.yaw_amplifier_gain is None:
-            raise DriverError(MISSING_GAINS)
+        require_gains(card)
         if not (math.isfinite(card.watchdog_s) and card.watchdog_s > period_s):
             raise DriverError(
                 f"watchdog_s ({card.watchdog_s} s) must be longer than one sample"
@@ -225,9 +230,10 @@ class QuanserHILDriver:
                 f"enable_channels must be distinct channel numbers, got {card.enable_channels}"
             )
         dac_range_v = card.dac_range_v
+        gains = (float(card.pitch_amplifier_gain or 0.0), float(card.yaw_amplifier_gain or 0.0))
         for axis, gain, peak in (
-            ("pitch", card.pitch_amplifier_gain, max(-limits.pitch_min, limits.pitch_max)),
-            ("yaw", card.yaw_amplifier_gain, max(-limits.yaw_min, limits.yaw_max)),
+            ("pitch", gains[0], max(-limits.pitch_min, limits.pitch_max)),
+            ("yaw", gains[1], max(-limits.yaw_min, limits.yaw_max)),
         ):
             if not (math.isfinite(gain) and gain > 0):
                 raise DriverError(f"{axis}_amplifier_gain must be positive, got {gain}")
@@ -242,7 +248,7 @@ class QuanserHILDriver:
         self.limits = limits
         self.calibration = calibration or EncoderCalibration()
         self.applied = (0.0, 0.0)  #: last motor voltages written [V]
-        self._gains = (float(card.pitch_amplifier_gain), float(card.yaw_amplifier_gain))
+        self._gains = gains
         self._velocity = VelocityFilter(self.period_s, velocity_cutoff_hz)
         self._hil = hil_module if hil_module is not None else load_hil_module()
         self._enc_channels = np.array(card.encoder_channels, dtype=np.uint32)

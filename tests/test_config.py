@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 import pytest
+from pydantic import ValidationError
 
 from drivers.base import RIG_LIMITS, SerialLink, VoltageLimits
 from drivers.calibration import PITCH_REST_RAD, EncoderCalibration
@@ -86,8 +87,17 @@ def test_quanser_defaults_are_the_cards():
     assert _defaults(QuanserHILDriver.__init__)["card"] == QuanserCard()
     # every field of QuanserCard is a key of [plant.quanser], and no other
     assert set(config.QuanserConfig.model_fields) == set(_fields(QuanserCard()))
-    given = config.QuanserConfig(card_id="1", analog_channels=(2, 3), amplifier_gain=1.0)
-    assert given.build() == QuanserCard(card_id="1", analog_channels=(2, 3), amplifier_gain=1.0)
+    given = config.QuanserConfig(
+        card_id="1", analog_channels=(2, 3), pitch_amplifier_gain=5.0, yaw_amplifier_gain=3.0
+    )
+    assert given.build() == QuanserCard(
+        card_id="1", analog_channels=(2, 3), pitch_amplifier_gain=5.0, yaw_amplifier_gain=3.0
+    )
+    # no gain by default (a run is refused without them), Quanser's pitch sign (K_EC_P < 0)
+    assert QuanserCard().pitch_amplifier_gain is None and QuanserCard().yaw_amplifier_gain is None
+    assert config.CalibrationConfig().pitch_sign == -1
+    with pytest.raises(ValidationError):  # the one shared gain is gone: per axis now
+        config.QuanserConfig(amplifier_gain=3.0)
 
 
 def test_serial_defaults_are_the_links():

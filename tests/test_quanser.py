@@ -163,7 +163,9 @@ def test_open_resets_and_arms_the_card_as_quarc_does(fake):
 
 
 def test_output_counts_from_the_config_are_not_asked_from_the_card(fake):
-    QuanserHILDriver(voltpaq(analog_output_count=8, digital_output_count=8), hil_module=fake).close()
+    QuanserHILDriver(
+        voltpaq(analog_output_count=8, digital_output_count=8), hil_module=fake
+    ).close()
     assert "get_integer_property" not in fake.card.call_names()
 
 

@@ -71,8 +71,10 @@ def execute(
 
     warnings: list[tuple[EventKind, str]] = []
     if cfg.plant.kind is PlantKind.QUANSER:
+        from drivers.quanser import require_gains
         from heli_service.run.rig_check import check_path, unchecked_reason
 
+        require_gains(cfg.plant.quanser.build())  # refused before anything is said about it
         unchecked = unchecked_reason(cfg, check_path(config_file))
         if unchecked is not None:
             say_warning(unchecked)

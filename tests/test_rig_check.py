@@ -1,0 +1,196 @@
+"""``heli rig check`` against the FAKE Quanser card (tests/fake_quanser.py) with a scripted hand.
+
+The fake's rig follows Quanser's setup script (K_EC_P < 0, gains 3 / 3), not the driver's
+calibration; the moves are a script of where a hand holds the body over card time.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+
+import pytest
+from typer.testing import CliRunner
+
+import drivers.quanser
+from drivers.quanser import QuanserHILDriver
+from heli_service import config
+from heli_service.cli.app import app
+from heli_service.run.rig_check import check_path, run_check, unchecked_reason
+from tests.conftest import assert_one_line_error, heli
+from tests.fake_quanser import REST_PITCH_RAD, FakeQuanserHardware
+
+GAINS = {"plant.quanser.pitch_amplifier_gain": 3.0, "plant.quanser.yaw_amplifier_gain": 3.0}
+
+
+def _ramp(t: float, t0: float, t1: float, a: float, b: float) -> float:
+    return a + (b - a) * min(1.0, max(0.0, (t - t0) / (t1 - t0)))
+
+
+def operator_hand(t: float):
+    """Lift the nose to horizontal and back, then a quarter turn of yaw and back (card time)."""
+    if 0.5 <= t < 4.0:
+        down = t >= 3.0
+        return (
+            _ramp(t, 3.0, 3.5, 0.0, REST_PITCH_RAD)
+            if down
+            else _ramp(t, 0.5, 1.5, REST_PITCH_RAD, 0.0),
+            None,
+        )
+    if 6.0 <= t < 9.5:
+        back = t >= 8.5
+        return (
+            None,
+            _ramp(t, 8.5, 9.0, math.pi / 2, 0.0) if back else _ramp(t, 6.0, 6.5, 0.0, math.pi / 2),
+        )
+    return None
+
+
+class Scripted:
+    """An operator answering from a script of stdin lines."""
+
+    def __init__(self, answers: str) -> None:
+        self.stdin = io.StringIO(answers)
+        self.lines: list[str] = []
+
+    def say(self, line: str) -> None:
+        self.lines.append(line)
+
+    def show(self, pitch_deg: float, yaw_deg: float) -> None:
+        pass
+
+    def ask(self, question: str) -> bool:
+        self.lines.append(question)
+        return self.stdin.readline().strip().lower() in ("y", "yes")
+
+
+def check(answers: str = "y\ny\ny\n", overrides: dict | None = None, **rig):
+    fake = FakeQuanserHardware(clock="manual", hand=operator_hand, **rig)
+    cfg = config.load(overrides={"plant.kind": "quanser", **GAINS, **(overrides or {})})
+    drv = QuanserHILDriver(
+        cfg.plant.quanser.build(),
+        limits=cfg.plant.voltage_limits(),
+        calibration=cfg.plant.calibration.build(),
+        hil_module=fake,
+    )
+    try:
+        return run_check(drv, cfg, Scripted(answers)), fake
+    finally:
+        drv.close()
+
+
+def test_a_rig_wired_as_quanser_documents_passes():
+    result, fake = check()
+    assert result.passed, result.reason
+    m = result.measured
+    assert m["pitch_horizontal_deg"] == pytest.approx(0.0, abs=0.1)  # one count is 0.088°
+    assert m["yaw_quarter_turn_deg"] == pytest.approx(90.0, abs=0.1)
+    assert m["pitch_pulse_rise_deg"] > 1.0 and m["yaw_pulse_turn_deg"] > 1.0
+    # the pulses were the only voltages: +12 V pitch, +2 V yaw, each for 0.3 s, else 0 V
+    volts = {(round(p, 6), round(y, 6)) for _t, p, y in fake.card.applied}
+    assert volts == {(0.0, 0.0), (12.0, 0.0), (0.0, 2.0)}
+    assert not fake.card.is_open and not fake.card.watchdog_running
+
+
+@pytest.mark.parametrize(
+    ("rig", "needles"),
+    [
+        ({"encoder_signs": (-1, 1)}, ["pitch encoder's sign is wrong", "pitch_sign = 1"]),
+        ({"motor_signs": (-1, 1)}, ["pitch motor", "not up", "wired backwards"]),
+        ({"motor_signs": (1, -1)}, ["yaw motor", "not the positive way"]),
+        ({"encoder_signs": (1, -1)}, ["yaw motor and encoder disagree", "yaw_sign = -1"]),
+        ({"rest_pitch_rad": math.radians(-30.0)}, ["rests at about -30.0°", "pitch_zero_deg"]),
+    ],
+)
+def test_a_miswired_rig_fails_with_one_line(rig, needles):
+    result, fake = check(**rig)
+    assert not result.passed
+    assert "\n" not in result.reason
+    for needle in needles:
+        assert needle in result.reason, result.reason
+    assert not fake.card.watchdog_running and fake.card.motor_volts == (0.0, 0.0)
+
+
+def test_no_pulse_without_the_operators_yes():
+    result, fake = check("y\ny\nn\n")
+    assert not result.passed and "did not allow the motor pulses" in result.reason
+    assert {(p, y) for _t, p, y in fake.card.applied} == {(0.0, 0.0)}
+
+
+def test_the_cli_remembers_the_check_and_a_run_sees_it(tmp_path, monkeypatch):
+    cfg_file = tmp_path / "rig.toml"
+    cfg_file.write_text("[plant.quanser]\npitch_amplifier_gain = 3.0\nyaw_amplifier_gain = 3.0\n")
+    cfg = config.load(cfg_file, {"plant.kind": "quanser"})
+    path = check_path(cfg_file)
+    assert path == tmp_path / "rig.rig-check.json"
+    assert "NO PASSED RIG CHECK" in unchecked_reason(cfg, path)
+
+    fakes: list[FakeQuanserHardware] = []
+
+    def fake_sdk():
+        fakes.append(FakeQuanserHardware(clock="manual", hand=operator_hand, motor_signs=motor))
+        return fakes[-1]
+
+    monkeypatch.setattr(drivers.quanser, "load_hil_module", fake_sdk)
+    runner = CliRunner()
+    motor = (-1, 1)  # the pitch motor wired backwards: fails, one line, exit 1
+    done = runner.invoke(
+        app, ["rig", "check", "--config", str(cfg_file), "--yes"], input="y\ny\ny\n"
+    )
+    assert done.exit_code == 1, done.output
+    errors = [line for line in done.output.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "rig check failed" in errors[0] and "pitch motor" in errors[0]
+    assert json.loads(path.read_text())["passed"] is False
+    assert "failed" in unchecked_reason(cfg, path)
+
+    motor = (1, 1)
+    done = runner.invoke(
+        app, ["rig", "check", "--config", str(cfg_file), "--yes"], input="y\ny\ny\n"
+    )
+    assert done.exit_code == 0, done.output
+    assert "rig check passed" in done.output
+    record = json.loads(path.read_text())
+    assert record["passed"] and record["card"] == "q8_usb #0"
+    assert record["rig"]["pitch_sign"] == -1 and record["rig"]["rest_angle_deg"] == -40.5
+    assert record["rig"]["pitch_amplifier_gain"] == 3.0
+    assert unchecked_reason(cfg, path) is None
+    # another gain is another rig: the check no longer covers it
+    other = config.load(
+        cfg_file, {"plant.kind": "quanser", "plant.quanser.pitch_amplifier_gain": 5.0}
+    )
+    assert "changed since the check" in unchecked_reason(other, path)
+
+
+def test_a_quanser_run_without_a_passed_check_says_so_loudly(tmp_path, monkeypatch):
+    from heli_service.cli.run import execute
+    from heli_service.run.schema import EventKind
+
+    monkeypatch.setattr(
+        drivers.quanser, "load_hil_module", lambda: FakeQuanserHardware(clock="manual")
+    )
+    cfg = config.load(
+        overrides={
+            "plant.kind": "quanser",
+            **GAINS,
+            "run.duration_s": 0.05,
+            "recording.enabled": False,
+        }
+    )
+    import heli_service.cli.run as run_cli
+
+    said: list[str] = []
+    monkeypatch.setattr(run_cli, "say_warning", said.append)
+    monkeypatch.setattr(run_cli, "_install_signal_handlers", lambda control: None)
+    result = execute(cfg, record=None, show_progress=False, config_file=tmp_path / "rig.toml")
+    assert len(said) == 1 and said[0].startswith("NO PASSED RIG CHECK")
+    events = [e for e in result.events if e.kind is EventKind.RIG_CHECK]
+    assert len(events) == 1 and events[0].message == said[0]
+
+
+def test_a_quanser_run_without_gains_is_refused_in_one_line(tmp_path, cli_env):
+    done = heli("run", "--plant", "quanser", "--yes", cwd=tmp_path, env=cli_env)
+    assert done.returncode == 2
+    assert_one_line_error(
+        done, "pitch_amplifier_gain", "yaw_amplifier_gain", "VoltPAQ-X2", "pitch 5", "yaw 3"
+    )
