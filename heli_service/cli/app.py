@@ -50,11 +50,12 @@ def _root(
 
 
 def _register() -> None:
-    from heli_service.cli import devices, rig, run, service, view
+    from heli_service.cli import devices, rig, run, service, sweep, view
 
     for command in (
         run.run,
         view.compare,
+        sweep.sweep,
         view.report,
         view.export,
         service.serve,

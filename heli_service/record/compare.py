@@ -19,7 +19,7 @@ import json
 import math
 import re
 import uuid
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import replace
 from datetime import UTC, datetime
 from numbers import Integral, Real
@@ -284,8 +284,11 @@ class ComparisonWriter:
         self.path = Path(path)
         check_writable(self.path)
 
-    def write(self, runs: Sequence[RecordedRun]) -> Path:
-        """Write ``runs`` (in order: the first one's colours are the contract's defaults)."""
+    def write(
+        self, runs: Sequence[RecordedRun], extra: Callable[[Any], None] | None = None
+    ) -> Path:
+        """Write ``runs`` (in order: the first one's colours are the contract's defaults);
+        ``extra(stream)`` logs anything else the recording holds (a sweep's map)."""
         from dashboards import comparison
 
         partial = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
@@ -296,6 +299,8 @@ class ComparisonWriter:
             send_properties(rec, COMPARISON_PROPERTIES, {COMPARISON_LABELS: json.dumps(labels)})
             for index, run in enumerate(runs):
                 _send_run(rec, run, index)
+            if extra is not None:
+                extra(rec)
         finally:
             close_stream(rec)
         partial.replace(self.path)

@@ -1,0 +1,227 @@
+"""``heli sweep``: a grid or random sample of scenarios × variants, on all cores or on Dask."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.table import Table
+
+from heli_service.cli.common import (
+    EXIT_INTERRUPTED,
+    ConfigOpt,
+    DurationOpt,
+    JsonOpt,
+    SetOpt,
+    err,
+    experiment_config,
+    fmt,
+    out,
+    say_note,
+)
+from heli_service.errors import ConfigError
+
+VaryOpt = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--vary",
+        help="KEY=SPEC: a scalar config key or x0.pitch/x0.yaw/x0.pitch_rate/x0.yaw_rate; "
+        "SPEC a:b:n (n points from a to b) or a,b,c. Repeat for more keys.",
+    ),
+]
+
+
+def sweep(
+    out_dir: Annotated[Path, typer.Option("--out", help="Folder of the sweep's files.")],
+    vary: VaryOpt = None,
+    config_file: ConfigOpt = None,
+    set_: SetOpt = None,
+    random: Annotated[
+        int | None, typer.Option("--random", help="N scenarios drawn uniformly in each a:b.")
+    ] = None,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the --random draws.")] = 0,
+    variants: Annotated[
+        str | None,
+        typer.Option("--variants", help="Variants to run, e.g. ppc,no_ppc (default all three)."),
+    ] = None,
+    duration: DurationOpt = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option("--scheduler", help="A Dask scheduler, tcp://HOST:PORT (default: local)."),
+    ] = None,
+    workers: Annotated[
+        int | None, typer.Option("--workers", help="Local worker processes (default: all cores).")
+    ] = None,
+    chunk: Annotated[
+        int | None, typer.Option("--chunk", help="Scenario runs per task (default: ~4 per worker).")
+    ] = None,
+    worst: Annotated[
+        int, typer.Option("--worst", help="Worst scenarios per variant kept in sweep.rrd.")
+    ] = 2,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Finish an interrupted sweep in --out.")
+    ] = False,
+    json_out: JsonOpt = False,
+) -> None:
+    """Run scenarios × variants; write results.parquet, robustness.png, sweep.rrd; summarise."""
+    from heli_service.sweep.schedule import SweepDir, local_workers, make_plan, run_pending
+    from heli_service.sweep.spec import parse_variants
+
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers must be ≥ 1, got {workers}")
+    if chunk is not None and chunk < 1:
+        raise ConfigError(f"--chunk must be ≥ 1, got {chunk}")
+    if worst < 0:
+        raise ConfigError(f"--worst must be ≥ 0, got {worst}")
+    folder = SweepDir(out_dir)
+    chosen = parse_variants(variants)
+    n_workers = workers or local_workers()
+    plan = None
+    if vary or not resume:
+        base = experiment_config(config_file, set_, duration=duration)
+        plan = make_plan(
+            base, vary or [], chosen, random=random, seed=seed, chunk_size=chunk, workers=n_workers
+        )
+    if resume:
+        stored = folder.read_plan()
+        if stored is None:
+            raise ConfigError(f"--resume: {folder.plan_path} does not exist; nothing to resume")
+        if plan is not None and _defining(plan) != _defining(stored):
+            raise ConfigError(
+                f"--resume: the options describe another sweep than {folder.plan_path}; "
+                "give only --out (and --scheduler) to finish the stored one"
+            )
+        plan = stored
+    else:
+        assert plan is not None
+        folder.start(plan)
+    jobs = plan.jobs()
+    total = len(plan.tasks())
+    have = folder.done()
+    done_before = sum(len(job.tasks) for job in jobs if job.index in have)
+    where = scheduler or f"{n_workers} local workers"
+    start = time.perf_counter()
+    progress = Progress(
+        TextColumn("sweep"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("runs"),
+        TimeRemainingColumn(),
+        console=err,
+        transient=True,
+    )
+    try:
+        with progress:
+            bar = progress.add_task("sweep", total=total, completed=done_before)
+            ran = run_pending(
+                folder,
+                plan,
+                scheduler=scheduler,
+                workers=n_workers,
+                on_chunk=lambda done: progress.advance(bar, len(done.rows)),
+            )
+    except KeyboardInterrupt:
+        kept = len(folder.done())
+        say_note(
+            f"interrupted: {kept} of {len(jobs)} chunks are kept in {folder.chunks}; finish with: "
+            f"heli sweep --out {out_dir} --resume"
+        )
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+    wall_s = time.perf_counter() - start
+    ran_samples = sum(int(row["samples"]) for done in ran for row in done.rows)
+    document = finish(folder, plan, worst)
+    document["run_now"] = {
+        "runs": sum(len(done.rows) for done in ran),
+        "samples": ran_samples,
+        "wall_s": wall_s,
+        "samples_per_s": ran_samples / wall_s if ran and wall_s > 0 else None,
+        "where": where,
+    }
+    if json_out:
+        from heli_service.run.result import json_safe
+
+        print(json.dumps(json_safe(document), indent=2))
+        return
+    _print_summary(document)
+
+
+def _defining(plan: Any) -> dict[str, Any]:
+    """What decides a sweep's results (the chunking does not)."""
+    data = plan.to_json()
+    data.pop("chunk_size")
+    return json.loads(json.dumps(data))
+
+
+def finish(folder: Any, plan: Any, worst_count: int) -> dict[str, Any]:
+    """Merge the chunks into results.parquet, draw the map, record the worst runs: the summary."""
+    from heli_service.record.compare import from_result
+    from heli_service.sweep.engine import Task, simulate
+    from heli_service.sweep.report import MAP_FILE, RECORDING_FILE, write_map, write_recording
+    from heli_service.sweep.results import RESULTS_FILE, summary, worst, write_table
+
+    jobs = plan.jobs()
+    rows, walls = folder.read_chunks([job.index for job in jobs])
+    results = write_table(rows, folder.path / RESULTS_FILE)
+    figure = write_map(folder.path / MAP_FILE, rows, plan.keys, plan.variants)
+    recorded = []
+    for variant in plan.variants:
+        for rank, row in enumerate(worst(rows, variant, worst_count), start=1):
+            task = Task(row["scenario"], variant, tuple(row[key] for key in plan.keys))
+            label = f"{variant}-worst{rank}-s{row['scenario']}"
+            recorded.append(from_result(simulate(plan.config(task)), label))
+    recording = folder.path / RECORDING_FILE
+    recording.unlink(missing_ok=True)
+    write_recording(recording, figure, recorded)
+    return {
+        "out": str(folder.path),
+        "keys": plan.keys,
+        "scenarios": len(plan.scenarios),
+        "runs": len(rows),
+        "variants": summary(rows, plan.variants, walls),
+        "worst": [run.label for run in recorded],
+        "files": {"results": str(results), "map": str(figure), "recording": str(recording)},
+        "units": {"settled_max_abs_e_rad": "rad", "samples_per_s_per_core": "1/s"},
+    }
+
+
+def _print_summary(document: dict[str, Any]) -> None:
+    table = Table(
+        title=f"sweep of {document['scenarios']} scenarios over {', '.join(document['keys'])}",
+        title_justify="left",
+    )
+    for name in ("variant", "runs", "tracked", "degraded", "lost", "infeasible"):
+        table.add_column(name, justify="left" if name == "variant" else "right")
+    for name in (
+        "settled max|e| median [rad]",
+        "p95 [rad]",
+        "breaches (runs/episodes)",
+        "samples/s per core",
+    ):
+        table.add_column(name, justify="right")
+    for variant, line in document["variants"].items():
+        outcomes = line["outcomes"]
+        settled = line["settled_max_abs_e_rad"]
+        breach = line["original_funnel_breaches"]
+        rate = line["samples_per_s_per_core"]
+        table.add_row(
+            variant,
+            str(line["runs"]),
+            *(str(outcomes[name]) for name in ("tracked", "degraded", "lost", "infeasible")),
+            fmt(settled["median"]),
+            fmt(settled["p95"]),
+            f"{breach['runs']}/{breach['episodes']}",
+            f"{rate:,.0f}" if rate else "–",
+        )
+    out.print(table)
+    now = document["run_now"]
+    if now["runs"]:
+        out.print(
+            f"{now['runs']} runs, {now['samples']:,} scenario-samples in {now['wall_s']:.1f} s "
+            f"on {now['where']}: {now['samples_per_s']:,.0f} scenario-samples per second"
+        )
+    files = document["files"]
+    out.print(f"results: {files['results']}  map: {files['map']}  recording: {files['recording']}")

@@ -1,0 +1,98 @@
+"""The one place a sweep runs a scenario: :func:`simulate` (the engine) and
+:func:`run_scenario` (a scenario's row of the results table).
+
+The engine today is :func:`heli_service.run.loop.run_experiment` with no taps, not paced (the
+very loop ``heli run`` uses, so a scenario and ``heli run`` with the same settings give the same
+samples). A compiled engine replaces :func:`simulate` here and nowhere else.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from heli_service.config import Config
+from heli_service.core.metrics import METRIC_NAMES
+from heli_service.core.model import AXES
+from heli_service.run.result import RunResult
+from heli_service.sweep.spec import Value, scenario_config
+
+
+def simulate(cfg: Config) -> RunResult:
+    """Run ``cfg`` (a sim plant, not real time) to its end: samples, events, status, metrics."""
+    from heli_service.run.loop import run_experiment
+
+    return run_experiment(cfg)
+
+
+def result_row(result: RunResult) -> dict[str, Any]:
+    """A run's row: ``outcome``, ``status``, ``samples`` and ``<axis>.<metric>`` per axis."""
+    row: dict[str, Any] = {
+        "outcome": str(result.outcome),
+        "status": str(result.status),
+        "samples": len(result.samples),
+    }
+    for axis in AXES:
+        for name in METRIC_NAMES:
+            row[f"{axis}.{name}"] = float(result.metrics[axis][name])
+    return row
+
+
+def run_scenario(cfg: Config) -> dict[str, Any]:
+    """One scenario × variant (``cfg``), as its row of the results table (:func:`result_row`)."""
+    return result_row(simulate(cfg))
+
+
+@dataclass(frozen=True, slots=True)
+class Task:
+    """One scenario × variant of a sweep: the scenario's number, values and the variant."""
+
+    scenario: int
+    variant: str
+    values: tuple[Value, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class ChunkJob:
+    """What a worker needs for one chunk: the base config, the varied keys, the tasks."""
+
+    index: int
+    base_data: dict[str, Any]  #: the base config's ``model_dump(mode="json")``
+    keys: tuple[str, ...]
+    tasks: tuple[Task, ...]
+
+
+@dataclass(frozen=True, slots=True)
+class ChunkDone:
+    """A finished chunk: one row per task (in the job's order) and each task's wall time [s]."""
+
+    index: int
+    rows: list[dict[str, Any]]
+    wall_s: list[float]
+
+
+def run_chunk(job: ChunkJob) -> ChunkDone:
+    """Run every task of ``job`` (in a worker process, local or Dask) and return their rows."""
+    rows: list[dict[str, Any]] = []
+    walls: list[float] = []
+    for task in job.tasks:
+        cfg = scenario_config(job.base_data, job.keys, task.values, task.variant)
+        start = time.perf_counter()
+        row = run_scenario(cfg)
+        walls.append(time.perf_counter() - start)
+        head: dict[str, Any] = {"scenario": task.scenario, "variant": task.variant}
+        head.update(zip(job.keys, task.values, strict=True))
+        rows.append({**head, **row})
+    return ChunkDone(job.index, rows, walls)
+
+
+def chunk_jobs(
+    base_data: dict[str, Any], keys: Sequence[str], tasks: Sequence[Task], chunk_size: int
+) -> list[ChunkJob]:
+    """``tasks`` cut into consecutive chunks of ``chunk_size`` (the last may be shorter)."""
+    return [
+        ChunkJob(i // chunk_size, base_data, tuple(keys), tuple(tasks[i : i + chunk_size]))
+        for i in range(0, len(tasks), chunk_size)
+    ]

@@ -1,0 +1,105 @@
+"""What a sweep shows: the robustness map (PNG) and ``sweep.rrd`` (the map, and the full
+signals of each variant's worst scenarios under ``/runs/<label>/`` for the comparison
+dashboard)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from heli_service.core.metrics import Outcome
+
+MAP_FILE = "robustness.png"
+RECORDING_FILE = "sweep.rrd"
+MAP_ENTITY = "sweep/robustness"  #: where sweep.rrd holds the map image
+#: outcome → colour of the map (colour-blind-safe: Okabe-Ito)
+OUTCOME_COLORS = {
+    Outcome.TRACKED: "#009E73",
+    Outcome.DEGRADED: "#E69F00",
+    Outcome.LOST: "#D55E00",
+    Outcome.INFEASIBLE: "#999999",
+}
+_SEVERITY = {Outcome.TRACKED: 0, Outcome.DEGRADED: 1, Outcome.LOST: 2, Outcome.INFEASIBLE: 3}
+
+
+def _axis_values(values: list[Any]) -> tuple[list[float], list[str] | None]:
+    """Numbers stay numbers; anything else is placed by its index among the distinct values."""
+    if all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
+        return [float(v) for v in values], None
+    names = sorted({str(v) for v in values})
+    return [float(names.index(str(v))) for v in values], names
+
+
+def write_map(
+    path: Path, rows: Sequence[dict[str, Any]], keys: Sequence[str], variants: Sequence[str]
+) -> Path:
+    """The robustness map: the first two varied keys (one: a strip), one panel per variant,
+    each point coloured by its outcome (the worst one when other keys vary too)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    x_key = keys[0]
+    y_key = keys[1] if len(keys) > 1 else None
+    xs, x_names = _axis_values([r[x_key] for r in rows])
+    ys, y_names = _axis_values([r[y_key] for r in rows]) if y_key else ([0.0] * len(rows), None)
+    fig, axes = plt.subplots(
+        1, len(variants), figsize=(3.2 * len(variants) + 0.6, 3.4), squeeze=False, sharey=True
+    )
+    for ax, variant in zip(axes[0], variants, strict=True):
+        cell: dict[tuple[float, float], Outcome] = {}
+        for row, x, y in zip(rows, xs, ys, strict=True):
+            if row["variant"] != variant:
+                continue
+            outcome = Outcome(row["outcome"])
+            held = cell.get((x, y))
+            if held is None or _SEVERITY[outcome] > _SEVERITY[held]:
+                cell[(x, y)] = outcome
+        points = list(cell.items())
+        ax.scatter(
+            [p[0][0] for p in points],
+            [p[0][1] for p in points],
+            c=[OUTCOME_COLORS[p[1]] for p in points],
+            marker="s",
+            s=max(12.0, 2400.0 / max(1, len(points))),
+            edgecolors="none",
+        )
+        counts = {o: sum(1 for _, held in points if held is o) for o in Outcome}
+        shown = ", ".join(f"{n} {o}" for o, n in counts.items() if n)
+        ax.set_title(f"{variant}\n{shown}", fontsize=9)
+        ax.set_xlabel(x_key, fontsize=9)
+        if x_names:
+            ax.set_xticks(range(len(x_names)), x_names)
+        ax.tick_params(labelsize=8)
+    axes[0][0].set_ylabel(y_key or "", fontsize=9)
+    if y_names:
+        axes[0][0].set_yticks(range(len(y_names)), y_names)
+    if y_key is None:
+        axes[0][0].set_yticks([])
+    handles = [
+        Line2D([], [], marker="s", linestyle="", color=color, label=str(o))
+        for o, color in OUTCOME_COLORS.items()
+    ]
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    tmp = path.with_name(path.name + ".tmp.png")
+    fig.savefig(tmp, dpi=130)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def write_recording(path: Path, map_png: Path, runs: Sequence) -> Path:
+    """``sweep.rrd``: ``runs`` (:class:`~heli_service.record.readback.RecordedRun`) as a
+    comparison recording, with the robustness map at :data:`MAP_ENTITY`."""
+    import rerun as rr
+
+    from heli_service.record.compare import ComparisonWriter
+
+    def add_map(rec: rr.RecordingStream) -> None:
+        rec.log(MAP_ENTITY, rr.EncodedImage(path=map_png), static=True)
+
+    return ComparisonWriter(path).write(runs, extra=add_map)
