@@ -35,8 +35,11 @@ def write_map(
     path: Path, rows: Sequence[dict[str, Any]], keys: Sequence[str], variants: Sequence[str]
 ) -> Path:
     """The robustness map: the first two varied keys (one: a strip), one panel per variant,
-    each point coloured by its outcome (the worst one when other keys vary too)."""
+    each point coloured by its outcome (the worst one when other keys vary too), outlined in
+    black when a run there left its original funnel (DESIGN §9: the claim's funnel)."""
     import matplotlib
+
+    from heli_service.sweep.results import breaches
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -51,6 +54,7 @@ def write_map(
     )
     for ax, variant in zip(axes[0], variants, strict=True):
         cell: dict[tuple[float, float], Outcome] = {}
+        breached: set[tuple[float, float]] = set()
         for row, x, y in zip(rows, xs, ys, strict=True):
             if row["variant"] != variant:
                 continue
@@ -58,6 +62,8 @@ def write_map(
             held = cell.get((x, y))
             if held is None or _SEVERITY[outcome] > _SEVERITY[held]:
                 cell[(x, y)] = outcome
+            if outcome is not Outcome.INFEASIBLE and breaches(row) > 0:
+                breached.add((x, y))
         points = list(cell.items())
         ax.scatter(
             [p[0][0] for p in points],
@@ -65,10 +71,13 @@ def write_map(
             c=[OUTCOME_COLORS[p[1]] for p in points],
             marker="s",
             s=max(12.0, 2400.0 / max(1, len(points))),
-            edgecolors="none",
+            edgecolors=["black" if p[0] in breached else "none" for p in points],
+            linewidths=1.5,
         )
         counts = {o: sum(1 for _, held in points if held is o) for o in Outcome}
         shown = ", ".join(f"{n} {o}" for o, n in counts.items() if n)
+        if breached:
+            shown += f"; {len(breached)} outside the original funnel"
         ax.set_title(f"{variant}\n{shown}", fontsize=9)
         ax.set_xlabel(x_key, fontsize=9)
         if x_names:
@@ -83,7 +92,13 @@ def write_map(
         Line2D([], [], marker="s", linestyle="", color=color, label=str(o))
         for o, color in OUTCOME_COLORS.items()
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=8, frameon=False)
+    handles.append(
+        Line2D(
+            [], [], marker="s", linestyle="", color="white", markeredgecolor="black",
+            label="outlined: left the original funnel",
+        )
+    )  # fmt: skip
+    fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8, frameon=False)
     fig.tight_layout(rect=(0, 0.08, 1, 1))
     tmp = path.with_name(path.name + ".tmp.png")
     fig.savefig(tmp, dpi=130)

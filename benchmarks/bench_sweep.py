@@ -1,0 +1,116 @@
+"""Benchmark of ``heli sweep`` (DESIGN §10/§11): scenario-samples per second of a sweep on all
+cores against one ``heli run`` loop, measured in one run.
+
+Run from the project root::
+
+    .venv/bin/python benchmarks/bench_sweep.py                 # 32 scenarios × ppc, 5 s each
+    .venv/bin/python benchmarks/bench_sweep.py --scenarios 256 --duration 20
+    .venv/bin/python benchmarks/bench_sweep.py --quick         # smoke run
+
+Prints:
+
+1. one ``heli run`` loop (``run_experiment``, the engine a scenario goes through today): loop
+   wall time per sample and samples per second, median of a few runs;
+2. the sweep of ``--scenarios`` random scenarios (x0 and plant mismatch) on all cores
+   (a local process pool, as ``heli sweep`` runs it): scenario-samples per second over the
+   whole sweep (worker start-up included) and µs per scenario-sample;
+3. the ratio sweep / one loop (how much the cores buy), and the DESIGN §10 target
+   (≤ 2 µs per scenario-sample) as PASS/MISS (information only: the exit status is 0 either way).
+
+A per-sample numpy loop is measured by ``benchmarks/bench_run.py`` (its naive controller).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from heli_service import config
+from heli_service.run.schema import Variant
+from heli_service.sweep.engine import run_scenario, simulate
+from heli_service.sweep.schedule import SweepDir, local_workers, make_plan, run_pending
+
+TARGET_US = 2.0  #: DESIGN §10: a sweep costs ≲ 2 µs per scenario-sample on 2 cores
+
+
+def one_loop(duration_s: float, reps: int) -> tuple[float, float]:
+    """Median wall time per sample [s] of a single run of the paper scenario in this process:
+    of its loop alone (``RunResult.wall_s``), and of the whole scenario as a sweep runs it
+    (:func:`run_scenario`: config, loop, metrics)."""
+    cfg = config.load(overrides={"run.duration_s": duration_s})
+    loop, whole = [], []
+    for _ in range(reps):
+        result = simulate(cfg)
+        loop.append(result.wall_s / len(result.samples))
+        start = time.perf_counter()
+        row = run_scenario(cfg)
+        whole.append((time.perf_counter() - start) / row["samples"])
+    return statistics.median(loop), statistics.median(whole)
+
+
+def one_sweep(scenarios: int, duration_s: float, workers: int) -> tuple[int, float, float]:
+    """(scenario-samples, wall time [s], Σ of the runs' own wall times [s]) of a random sweep
+    of ``scenarios`` on ``workers``."""
+    base = config.load(overrides={"run.duration_s": duration_s})
+    plan = make_plan(
+        base,
+        ["x0.yaw=-2:2", "plant.scale.m=0.8:1.2", "plant.scale.Kyy=0.8:1.2"],
+        [Variant.PPC],
+        random=scenarios,
+        seed=0,
+        workers=workers,
+    )
+    with tempfile.TemporaryDirectory() as folder:
+        out = SweepDir(Path(folder) / "sweep")
+        out.start(plan)
+        start = time.perf_counter()
+        ran = run_pending(out, plan, workers=workers)
+        wall = time.perf_counter() - start
+    samples = sum(int(row["samples"]) for done in ran for row in done.rows)
+    return samples, wall, sum(w for done in ran for w in done.wall_s)
+
+
+def main() -> None:
+    """Measure and print (see the module's docstring)."""
+    parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--scenarios", type=int, default=32)
+    parser.add_argument("--duration", type=float, default=5.0, help="run length [s]")
+    parser.add_argument("--reps", type=int, default=3, help="single runs for the loop figure")
+    parser.add_argument("--quick", action="store_true", help="8 scenarios of 1 s, 1 rep")
+    args = parser.parse_args()
+    if args.quick:
+        args.scenarios, args.duration, args.reps = 8, 1.0, 1
+    workers = local_workers()
+    load = os.getloadavg()[0]
+    loop_s, whole_s = one_loop(args.duration, args.reps)
+    samples, wall, busy = one_sweep(args.scenarios, args.duration, workers)
+    sweep_s = wall / samples
+    print(
+        f"engine: heli_service.sweep.engine.simulate (run_experiment); {workers} cores; "
+        f"load average {load:.2f} at the start"
+    )
+    print(f"one heli run loop      : {loop_s * 1e6:8.2f} µs/sample  {1 / loop_s:12,.0f} samples/s")
+    print(
+        f"one scenario (+metrics): {whole_s * 1e6:8.2f} µs/sample  {1 / whole_s:12,.0f} samples/s"
+    )
+    print(
+        f"in the sweep, per run  : {busy / samples * 1e6:8.2f} µs/sample (the runs' own wall time)"
+    )
+    print(
+        f"sweep, {args.scenarios} scenarios × {args.duration:g} s on {workers} workers: "
+        f"{sweep_s * 1e6:8.2f} µs/scenario-sample  {1 / sweep_s:12,.0f} scenario-samples/s "
+        f"({wall:.1f} s, start-up included)"
+    )
+    print(
+        f"sweep / one loop       : {loop_s / sweep_s:8.2f} ×  (sweep / one scenario: {whole_s / sweep_s:.2f} ×)"
+    )
+    verdict = "PASS" if sweep_s * 1e6 <= TARGET_US else "MISS"
+    print(f"target ≤ {TARGET_US:g} µs per scenario-sample: {verdict} ({sweep_s * 1e6:.2f} µs)")
+
+
+if __name__ == "__main__":
+    main()
