@@ -151,6 +151,10 @@ def test_a_small_sweep_writes_the_table_the_map_and_the_recording(small):
     runs = read_runs(out / "sweep.rrd")
     assert len(runs) == 4 + 2  # every ppc run, the classic_ppc runs that started
     assert all(len(run.samples) == 600 for run in runs)
+    from rerun.chunk import RrdReader
+
+    paths = {str(chunk.entity_path) for chunk in RrdReader(str(out / "sweep.rrd")).stream()}
+    assert "/sweep/robustness" in paths  # the map rides along
 
 
 def test_every_recorded_worst_run_equals_heli_run_with_the_same_settings(tmp_path, cli_env):
@@ -254,3 +258,18 @@ def test_a_folder_holding_a_sweep_is_refused_without_resume(small, tmp_path, cli
         "sweep", "--vary", "x0.yaw=0,1", "--out", str(out), "--resume", cwd=tmp_path, env=cli_env
     )
     assert_one_line_error(other, "another sweep")
+    again = heli("sweep", "--out", str(out), "--resume", cwd=tmp_path, env=cli_env)
+    assert again.returncode == 0, again.stderr
+    # nothing left to run: the table of the stored sweep is printed again, from its chunks
+    assert "classic_ppc" in again.stdout and "results:" in again.stdout
+    assert "scenario-samples per second" not in again.stdout
+
+
+def test_runs_shorter_than_settle_s_say_how_outcomes_are_judged(tmp_path, cli_env):
+    done = heli(
+        "sweep", "--vary", "x0.yaw=0.1", "--variants", "ppc", "--duration", "0.2",
+        "--out", str(tmp_path / "s"), cwd=tmp_path, env=cli_env,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "run.settle_s = 2 s" in done.stderr
+    assert "1 runs" in done.stdout and "scenario-samples per second" in done.stdout

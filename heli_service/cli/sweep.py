@@ -99,6 +99,12 @@ def sweep(
     else:
         assert plan is not None
         folder.start(plan)
+    settle_s = plan.base["run"]["settle_s"]
+    if plan.base["run"]["duration_s"] <= settle_s:
+        say_note(
+            f"runs of {plan.base['run']['duration_s']:g} s end before run.settle_s = "
+            f"{settle_s:g} s: outcomes are judged on whole runs (--set run.settle_s=… to change)"
+        )
     jobs = plan.jobs()
     total = len(plan.tasks())
     have = folder.done()
