@@ -221,22 +221,32 @@ def test_an_unreachable_scheduler_is_one_line(tmp_path, cli_env):
     assert_one_line_error(done, "Dask scheduler")
 
 
-def test_ctrl_c_keeps_finished_chunks_and_resume_completes_the_sweep(tmp_path, cli_env):
+@pytest.mark.parametrize("stop", ["ctrl-c", "sigterm"])
+def test_ctrl_c_keeps_finished_chunks_and_resume_completes_the_sweep(tmp_path, cli_env, stop):
+    """Ctrl-C as a terminal sends it (SIGINT to the whole process group, workers included),
+    or SIGTERM to the sweep alone: finished chunks stay, the workers end, --resume finishes."""
+    import os
+
     out = tmp_path / "cut"
-    args = ["--vary", "x0.yaw=-0.3:0.3:6", "--variants", "ppc", "--chunk", "1", "--workers", "1"]
+    n = 16  # runs of one chunk each on one worker: the signal comes after the second
+    args = ["--vary", f"x0.yaw=-0.3:0.3:{n}", "--variants", "ppc", "--chunk", "1", "--workers", "1"]
     child = subprocess.Popen(
         [heli_exe(), "sweep", *args, *SHORT, "--out", str(out)],
         cwd=tmp_path, env=cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
     )  # fmt: skip
     chunks = out / "chunks"
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline and len(list(chunks.glob("*.parquet"))) < 2:
         time.sleep(0.05)
-    child.send_signal(signal.SIGINT)
+    if stop == "ctrl-c":
+        os.killpg(child.pid, signal.SIGINT)
+    else:
+        child.send_signal(signal.SIGTERM)
     _, stderr = child.communicate(timeout=60)
     assert child.returncode == 130, stderr
     kept = sorted(chunks.glob("*.parquet"))
-    assert 2 <= len(kept) < 6, stderr
+    assert 2 <= len(kept) < n, stderr
     assert "--resume" in stderr and "Traceback" not in stderr
     assert not (out / "results.parquet").exists()
     before = {p.name: p.read_bytes() for p in kept}
@@ -244,10 +254,12 @@ def test_ctrl_c_keeps_finished_chunks_and_resume_completes_the_sweep(tmp_path, c
         "sweep", "--out", str(out), "--resume", "--json", cwd=tmp_path, env=cli_env, timeout=300
     )
     assert again.returncode == 0, again.stderr
-    assert json.loads(again.stdout)["run_now"]["runs"] == 6 - len(kept)
+    assert json.loads(again.stdout)["run_now"]["runs"] == n - len(kept)
     assert {p.name: p.read_bytes() for p in kept} == before  # finished chunks were not rerun
     rows = _table(out / "results.parquet").to_pylist()
-    assert [r["x0.yaw"] for r in rows] == pytest.approx(list(np.linspace(-0.3, 0.3, 6)))
+    assert [r["x0.yaw"] for r in rows] == pytest.approx(
+        [-0.3 + 0.6 * i / (n - 1) for i in range(n)]
+    )
 
 
 def test_a_folder_holding_a_sweep_is_refused_without_resume(small, tmp_path, cli_env):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import time
 from pathlib import Path
 from typing import Annotated, Any
@@ -57,7 +58,11 @@ def sweep(
         int | None, typer.Option("--workers", help="Local worker processes (default: all cores).")
     ] = None,
     chunk: Annotated[
-        int | None, typer.Option("--chunk", help="Scenario runs per task (default: ~4 per worker).")
+        int | None,
+        typer.Option(
+            "--chunk",
+            help="Scenario runs per task (default: about 4 tasks per worker, at most 64).",
+        ),
     ] = None,
     worst: Annotated[
         int, typer.Option("--worst", help="Worst scenarios per variant kept in sweep.rrd.")
@@ -120,6 +125,7 @@ def sweep(
         console=err,
         transient=True,
     )
+    _sigterm_interrupts()
     try:
         with progress:
             bar = progress.add_task("sweep", total=total, completed=done_before)
@@ -153,6 +159,15 @@ def sweep(
         print(json.dumps(json_safe(document), indent=2))
         return
     _print_summary(document)
+
+
+def _sigterm_interrupts() -> None:
+    """SIGTERM ends a sweep as Ctrl-C does: finished chunks kept, workers stopped."""
+
+    def interrupt(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupt)
 
 
 def _defining(plan: Any) -> dict[str, Any]:
