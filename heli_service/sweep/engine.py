@@ -3,7 +3,10 @@
 
 The engine today is :func:`heli_service.run.loop.run_experiment` with no taps, not paced (the
 very loop ``heli run`` uses, so a scenario and ``heli run`` with the same settings give the same
-samples). A compiled engine replaces :func:`simulate` here and nowhere else.
+samples). A compiled engine replaces the body of :func:`simulate` here and nowhere else
+(e.g. ``heli_service.run.offline.simulate(cfg)``); what it returns must carry what
+:func:`result_row` and the sweep's recording read: ``samples``, ``status``, ``metrics``,
+``outcome``, and for the worst runs a :class:`~heli_service.run.result.RunResult` whole.
 """
 
 from __future__ import annotations

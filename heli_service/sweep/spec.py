@@ -142,7 +142,10 @@ def parse_vary(item: str, base: Config) -> Vary:
 
 
 def _rounded(value: float, integer: bool) -> Value:
-    return int(round(value)) if integer else float(value)
+    """A whole number for an int key; else 12 significant digits, so that a grid point is the
+    number a person types (0.4, not linspace's 0.40000000000000013) and `heli run` with the
+    value as printed runs the very same scenario."""
+    return int(round(value)) if integer else float(f"{value:.12g}")
 
 
 def scenario_values(
