@@ -39,6 +39,7 @@ from heli_service.core.metrics import METRIC_UNITS
 from heli_service.core.model import AXES
 from heli_service.errors import ConfigError
 from heli_service.record.export import ExportFormat
+from heli_service.record.figure import FigureSize
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, open_native, serve_web
 from heli_service.run.schema import Status
 
@@ -223,8 +224,20 @@ def compare(
         typer.Option(help="Comparison recording (default: recordings/<time>-compare-<id>.rrd)."),
     ] = None,
     figure: Annotated[
-        Path | None, typer.Option(help="PNG figure (default: next to the recording, .png).")
+        Path | None,
+        typer.Option(
+            help="The figure, PNG, or vector by its suffix: .pdf, .svg "
+            "(default: next to the recording, .png)."
+        ),
     ] = None,
+    size: Annotated[
+        FigureSize,
+        typer.Option(
+            "--size",
+            help="paper: a two-column journal figure, 7.16 in wide, text ≥ 8 pt; screen: large.",
+            case_sensitive=False,
+        ),
+    ] = FigureSize.PAPER,
     metrics: Annotated[Path | None, typer.Option(help="Write the metrics as JSON here.")] = None,
     duration: DurationOpt = None,
     rate: RateOpt = None,
@@ -245,11 +258,11 @@ def compare(
             )
         runs = cmp.load_recordings(recordings, label_list)
         checked_comparison(runs)
-        outputs = Outputs.checked(record, figure, metrics, config_mod.RecordingConfig().dir)
+        outputs = Outputs.checked(record, figure, metrics, config_mod.RecordingConfig().dir, size)
     else:
         cfg = experiment_config(config_file, set_, duration=duration, rate=rate, x0=x0, seed=seed)
         names = labels_now(label_list)
-        outputs = Outputs.checked(record, figure, metrics, cfg.recording.dir)
+        outputs = Outputs.checked(record, figure, metrics, cfg.recording.dir, size)
         runs = runs_made_now(cfg, names, show_progress=not as_json)
     document = outputs.write(runs)
     if as_json:
@@ -295,15 +308,25 @@ class Outputs:
     recording: ComparisonWriter
     figure: Path
     metrics: Path | None
+    size: FigureSize = FigureSize.PAPER  #: the figure's size (paper: a journal figure)
 
     @classmethod
     def checked(
-        cls, record: Path | None, figure: Path | None, metrics: Path | None, folder: str
+        cls,
+        record: Path | None,
+        figure: Path | None,
+        metrics: Path | None,
+        folder: str,
+        size: FigureSize = FigureSize.PAPER,
     ) -> Outputs:
-        """The targets (defaults under ``folder``), each checked writable before any work."""
+        """The targets (defaults under ``folder``), each checked writable before any work; the
+        figure's file type by its suffix (.png, .pdf, .svg)."""
         from heli_service.record import compare as cmp
+        from heli_service.record.figure import figure_format
         from heli_service.record.writer import check_writable
 
+        if figure is not None:
+            figure_format(figure)
         if record is None:
             Path(folder).mkdir(parents=True, exist_ok=True)
             record = cmp.comparison_path(Path(folder))
@@ -312,7 +335,7 @@ class Outputs:
         check_writable(figure, "--figure")
         if metrics is not None:
             check_writable(metrics, "--metrics")
-        return cls(recording, figure, metrics)
+        return cls(recording, figure, metrics, size)
 
     def write(self, runs: list[RecordedRun]) -> dict[str, Any]:
         """Write the recording, the figure and the metrics of ``runs``; the metrics document."""
@@ -321,9 +344,7 @@ class Outputs:
 
         document = cmp.metrics_document(runs)
         self.recording.write(runs)
-        write_figure(
-            self.figure, runs, title=cmp.figure_title(runs), settle_s=runs[0].config.run.settle_s
-        )
+        write_figure(self.figure, runs, title=cmp.figure_title(runs), size=self.size)
         if self.metrics is not None:
             self.metrics.write_text(json.dumps(document, indent=2))
         return document

@@ -195,8 +195,11 @@ def comparison_path(folder: Path) -> Path:
 
 
 def figure_title(runs: Sequence[RecordedRun]) -> str:
-    """``ppc vs no_ppc — x0 = (…), 20 s at 1000 Hz``: each condition stated when the runs
-    agree on it, else said to differ (never the first run's taken for all)."""
+    """``ppc vs no_ppc — x0 = […], 20 s at 1000 Hz; sine reference; plant = model``: each
+    condition stated when the runs agree on it, else said to differ (never the first run's
+    taken for all). The plant is said against the controller's model: each parameter of the
+    simulated plant (``plant.params`` × ``plant.scale``) off ``controller.model``, in %, and
+    every ``plant.realism`` key off its default; a rig is named as such."""
     labels = " vs ".join(run.label for run in runs)
 
     def agreed(values: list, said) -> str | None:
@@ -214,7 +217,38 @@ def figure_title(runs: Sequence[RecordedRun]) -> str:
             else ["durations and rates differ"]
         )
     )
-    return f"{labels} — {x0 or 'x0 differs'}, {timing}"
+    reference = agreed([run.config.reference.kind for run in runs], lambda v: f"{v} reference")
+    plant = agreed([plant_said(run.config) for run in runs], str)
+    return (
+        f"{labels} — {x0 or 'x0 differs'}, {timing}; {reference or 'references differ'}; "
+        f"{plant or 'plants differ'}"
+    )
+
+
+def plant_said(cfg: Config) -> str:
+    """``plant = model``, ``plant vs model: m +15 %, Kpp -15 %; realism: quantize`` or
+    ``plant: the rig (serial)``: how the plant differs from what the controller assumes."""
+    if cfg.plant.kind.hardware:
+        return f"plant: the rig ({cfg.plant.kind})"
+    true = cfg.plant.true_params()
+    off = []
+    for name, assumed in cfg.controller.model.model_dump().items():
+        actual = getattr(true, name)
+        if math.isclose(actual, assumed, rel_tol=1e-9, abs_tol=1e-15):
+            continue
+        off.append(
+            f"{name} {100.0 * (actual / assumed - 1.0):+.3g} %"
+            if assumed
+            else f"{name} {assumed:g} → {actual:g}"
+        )
+    default = type(cfg.plant.realism)()
+    realism = [
+        key if value is True else f"{key} = {_said(value)}"
+        for key, value in cfg.plant.realism.model_dump(mode="json").items()
+        if value != default.model_dump(mode="json")[key]
+    ]
+    said = f"plant vs model: {', '.join(off)}" if off else "plant = model"
+    return f"{said}; realism: {', '.join(realism)}" if realism else said
 
 
 #: The conditions a comparison is meant to hold equal (config keys or sections, dotted): runs
