@@ -4,28 +4,61 @@
 panels (a)-(d) (tracking, errors with their funnel, v, U(v)), then the NN weight norm, the
 adaptive estimates Ξ̂, Ψ, the rates and loop timing, and the event log. ``comparison``
 overlays several runs recorded under ``/runs/<label>/`` per panel (the entities marked
-``compared``).
+``compared``): each run's funnel in that run's colour, and, given the runs' data
+(:func:`heli_service.record.figure.panel_ranges`, ``free_corner``), each panel's y range and
+its legend in the right-hand corner the data leave free (the transient is at the left).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
+import numpy as np
+import rerun as rr
 import rerun.blueprint as rrb
+from rerun.blueprint.api import VisualizerLike
 
 from heli_service.record.contract import (
     ENTITY_TABLE,
     EVENTS_ENTITY,
     EVENTS_PANEL,
+    PITCH_COLOR,
+    RUN_PALETTES,
     RUNS_ROOT,
+    YAW_COLOR,
     Entity,
     entity_path,
     run_root,
 )
 
+#: Legend corners by name (``heli_service.record.figure.free_corner``'s answers).
+CORNERS = {
+    "right_top": rrb.components.Corner2D.RightTop,
+    "right_bottom": rrb.components.Corner2D.RightBottom,
+}
+#: Line widths in the comparison's funnel panels: the error, then its bound ±I.
+ERROR_WIDTH, BOUND_WIDTH = 2.0, 1.0
 
-def _axis(entity: Entity) -> rrb.ScalarAxis | None:
-    return rrb.ScalarAxis(range=entity.y_range) if entity.y_range else None
+
+def _axis(entity: Entity, y_range: tuple[float, float] | None = None) -> rrb.ScalarAxis | None:
+    chosen = y_range or entity.y_range
+    return rrb.ScalarAxis(range=chosen) if chosen else None
+
+
+def _funnel_colors(
+    labels: Sequence[str], entity: Entity
+) -> dict[rr.datatypes.EntityPathLike, VisualizerLike]:
+    """Each run's funnel in that run's colour (the recording names every bound in one grey):
+    the error and its ±I in the run's colour of the axis, the bound thinner."""
+    overrides: dict[rr.datatypes.EntityPathLike, VisualizerLike] = {}
+    for index, label in enumerate(labels):
+        pitch, yaw = RUN_PALETTES[index % len(RUN_PALETTES)]
+        color = {PITCH_COLOR: pitch, YAW_COLOR: yaw}.get(entity.colors[0], entity.colors[0])
+        overrides[entity_path(run_root(label), entity.path)] = rr.SeriesLines(
+            colors=np.full(len(entity.series), color, dtype=np.uint32),
+            widths=[ERROR_WIDTH] + [BOUND_WIDTH] * (len(entity.series) - 1),
+        )
+    return overrides
 
 
 def _layout(views: list[rrb.TimeSeriesView], events: rrb.TextLogView) -> rrb.Blueprint:
@@ -48,15 +81,31 @@ def single_run(prefix: str = "") -> rrb.Blueprint:
     return _layout(views, events)
 
 
-def comparison(labels: Sequence[str]) -> rrb.Blueprint:
-    """One panel per quantity with every run in ``labels`` (under ``/runs/<label>``) overlaid."""
+def comparison(
+    labels: Sequence[str],
+    y_ranges: Mapping[str, tuple[float, float]] | None = None,
+    legend_corners: Mapping[str, str] | None = None,
+) -> rrb.Blueprint:
+    """One panel per quantity with every run in ``labels`` (under ``/runs/<label>``) overlaid.
+
+    ``y_ranges`` (entity sub-path → (lo, hi)) replaces a panel's range in the contract;
+    ``legend_corners`` (sub-path → a key of :data:`CORNERS`) places its legend.
+    """
     origin = entity_path("", RUNS_ROOT)
+    y_ranges = y_ranges or {}
+    legend_corners = legend_corners or {}
     views = [
         rrb.TimeSeriesView(
             name=entity.panel,
             origin=origin,
             contents=[entity_path(run_root(label), entity.path) for label in labels],
-            axis_y=_axis(entity),
+            axis_y=_axis(entity, y_ranges.get(entity.path)),
+            plot_legend=(
+                rrb.PlotLegend(corner=CORNERS[legend_corners[entity.path]])
+                if entity.path in legend_corners
+                else None
+            ),
+            overrides=_funnel_colors(labels, entity) if entity.funnel else None,
         )
         for entity in ENTITY_TABLE
         if entity.compared

@@ -500,7 +500,9 @@ def test_titles_state_only_the_conditions_the_runs_share():
 
     metrics = {"pitch": {}, "yaw": {}}
     same = [_constructed(label, metrics, duration_s=5.0) for label in ("a", "b")]
-    assert figure_title(same) == "a vs b — x0 = [0.2, 0.2, 0.2, 0.2], 5 s at 1000 Hz"
+    assert figure_title(same) == (
+        "a vs b — x0 = [0.2, 0.2, 0.2, 0.2], 5 s at 1000 Hz; sine reference; plant = model"
+    )
     rates = [
         _constructed("a", metrics, duration_s=20.0),
         _constructed("b", metrics, duration_s=20.0, rate_hz=500.0),

@@ -319,10 +319,12 @@ class ComparisonWriter:
     def write(self, runs: Sequence[RecordedRun]) -> Path:
         """Write ``runs`` (in order: the first one's colours are the contract's defaults)."""
         from dashboards import comparison
+        from heli_service.record.figure import legend_corners, panel_ranges
 
         partial = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
         labels = [run.label for run in runs]
-        rec = open_stream(f"compare-{self.path.stem}", partial, comparison(labels))
+        dashboard = comparison(labels, panel_ranges(runs), legend_corners(runs))
+        rec = open_stream(f"compare-{self.path.stem}", partial, dashboard)
         try:
             rec.send_recording_name(f"compare: {' vs '.join(labels)}")
             send_properties(rec, COMPARISON_PROPERTIES, {COMPARISON_LABELS: json.dumps(labels)})

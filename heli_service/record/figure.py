@@ -17,13 +17,14 @@ On the funnel panels, where a run's |e| is at or above the bound it is judged ag
 ``time_in_bound``/``violations`` judge it) is shaded in the run's colour, with a strip per run
 at the panel's top edge; each re-anchor (a funnel event, the funnel clock reset to 0) is a
 tick ▲ at the panel's bottom edge in the run's colour; the funnel in force after a re-anchor
-is dotted. One legend above the panels, off the data. Each run has its own colour and line
+is dotted. One legend below the panels, off the data. Each run has its own colour and line
 style (the comparison dashboard's run colours, :data:`~heli_service.record.contract.RUN_PALETTES`).
 
 :func:`draw_figure` returns the :class:`matplotlib.figure.Figure` (tests inspect it); the
 artists a test looks for carry a ``gid``: ``breach:<label>:<axis>``, ``reanchor:<label>:<axis>``,
-``v-clip:<axis>``, ``panel-letter``. The functions at the top (bounds, intervals, ranges) need
-no matplotlib; the comparison dashboard takes its y ranges and legend corners from them too.
+``panel-letter`` (each panel's title), and each panel ``<row>:<axis>`` (:data:`ROWS`). The
+functions at the top (bounds, intervals, ranges) need no matplotlib; the comparison dashboard
+takes its y ranges and legend corners from them too.
 """
 
 from __future__ import annotations
@@ -33,7 +34,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal, Protocol
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 
@@ -46,6 +47,7 @@ from heli_service.run.result import Event
 from heli_service.run.schema import EventKind
 
 if TYPE_CHECKING:
+    from matplotlib.artist import Artist
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
@@ -63,8 +65,9 @@ class PlottedRun(Protocol):
 
 #: The first seconds of a run, where the transient and any breach of the funnel happen [s].
 ZOOM_S = 2.0
-#: v is shown up to this many times the plant's voltage limit on the axis (±60 V at ±24 V).
-V_CLIP_FACTOR = 2.5
+#: v is shown up to this many times the plant's voltage limit on the axis (±72 V at ±24 V:
+#: the dashboard's v panel, "zoomed to ±3·24 V" in the contract, says the same).
+V_CLIP_FACTOR = 3.0
 #: Variants whose recorded bound is their own funnel (conventional PPC's ρ(t), which no
 #: re-anchor moves), judged against it from t = 0 instead of the global funnel I(ω(t)).
 OWN_BOUND_VARIANTS = frozenset({"classic_ppc"})
@@ -73,10 +76,12 @@ STYLES = ("-", "--", ":", "-.")
 #: Run i's colour: its pitch-like colour in the comparison dashboard (RGBA → #rrggbb).
 COLORS = tuple(f"#{pitch >> 8:06x}" for pitch, _ in RUN_PALETTES)
 SYMBOLS = {"pitch": "θ", "yaw": "φ"}
+#: The rows of panels, top to bottom (each axes' gid is ``<row>:<axis>``).
+ROWS = ("tracking", "log", "error", "v", "u")
 #: The whole-run log panels draw |e| as its peak over this many blocks of the run.
 PEAK_BLOCKS = 500
 #: A funnel several runs are judged against (the original one of ppc and no_ppc).
-SHARED_FUNNEL = {"color": "0.3", "ls": "-"}
+SHARED_FUNNEL: dict[str, Any] = {"color": "0.3", "ls": "-"}
 
 #: File types by suffix; PDF and SVG are vector.
 FORMATS = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
@@ -286,22 +291,45 @@ def panel_ranges(runs: Sequence[PlottedRun]) -> dict[str, tuple[float, float]]:
 Corner = Literal["right_top", "right_bottom"]
 
 
+def legend_corners(runs: Sequence[PlottedRun]) -> dict[str, Corner]:
+    """:func:`free_corner` of each compared entity the dashboard shows (by sub-path), in the
+    range :func:`panel_ranges` gives it (or the data's own)."""
+    from heli_service.record.contract import ENTITY_TABLE
+
+    ranges = panel_ranges(runs)
+    corners: dict[str, Corner] = {}
+    for entity in ENTITY_TABLE:
+        if not entity.compared:
+            continue
+        y_range = ranges.get(entity.path) or entity.y_range or _data_range(runs, entity.columns)
+        corners[entity.path] = free_corner(runs, entity.columns, y_range)
+    return corners
+
+
+def _data_range(runs: Sequence[PlottedRun], columns: Sequence[str]) -> tuple[float, float]:
+    values = np.concatenate([run.column(name) for run in runs for name in columns])
+    finite = values[np.isfinite(values)]
+    return (float(finite.min()), float(finite.max())) if len(finite) else (-1.0, 1.0)
+
+
 def free_corner(runs: Sequence[PlottedRun], columns: Sequence[str], y_range) -> Corner:
     """The right-hand corner (the transient is at the left) that the data of ``columns``
-    leave free over the last third of the run: bottom if the data sit in the upper half of
-    ``y_range`` there, else top."""
+    leave freer over the last quarter of the run: whichever of the top and the bottom 40 %
+    of ``y_range`` holds fewer of its samples there (the top on a tie)."""
     lo, hi = y_range
-    middle = 0.5 * (lo + hi)
-    upper = lower = 0
+    band = 0.4 * (hi - lo)
+    top = bottom = 0
     for run in runs:
         t = run.column("time_s")
-        late = t >= t[0] + (2.0 / 3.0) * (t[-1] - t[0]) if len(t) else np.zeros(0, dtype=bool)
+        if len(t) == 0:
+            continue
+        late = t >= t[0] + 0.75 * (t[-1] - t[0])
         for name in columns:
             values = run.column(name)[late]
             values = values[np.isfinite(values)]
-            upper += int(np.count_nonzero(values > middle))
-            lower += int(np.count_nonzero(values <= middle))
-    return "right_bottom" if upper > lower else "right_top"
+            top += int(np.count_nonzero(values >= hi - band))
+            bottom += int(np.count_nonzero(values <= lo + band))
+    return "right_bottom" if top > bottom else "right_top"
 
 
 # --- the figure ------------------------------------------------------------------------------
@@ -331,8 +359,8 @@ def draw_figure(
                 ax.grid(True, alpha=0.3, lw=0.5)
         letters = "abcdefghijklmnopqrstuvwxyz"
         for index, ax in enumerate(axes.flat):
-            ax.set_title(f"({letters[index]}) {ax.get_title(loc='left')}", loc="left")
-            ax.title.set_gid("panel-letter")
+            said = ax.get_title(loc="left")
+            ax.set_title(f"({letters[index]}) {said}", loc="left").set_gid("panel-letter")
         _legend(fig, runs, layout)
         if title:
             chars = int(72.0 * layout.width_in / (0.55 * layout.title_pt))
@@ -373,6 +401,8 @@ def _rc(layout: Layout) -> dict:
 def _column(column, runs: Sequence[PlottedRun], axis: str, layout: Layout, end: float, window):
     """The five panels of one axis (pitch or yaw), top to bottom."""
     ax_track, ax_log, ax_err, ax_v, ax_u = column
+    for ax, row in zip(column, ROWS, strict=True):
+        ax.set_gid(f"{row}:{axis}")
     sym = SYMBOLS[axis]
     peak_s = end / PEAK_BLOCKS
     for i, run in enumerate(runs):
@@ -416,7 +446,6 @@ def _column(column, runs: Sequence[PlottedRun], axis: str, layout: Layout, end: 
     ax_u.set_title(f"applied U(v_{sym})", loc="left")
     if clipped:
         ax_v.set_title(f"v_{sym}, {clip_note(runs, axis)}", loc="left")
-        ax_v.title.set_gid(f"v-clip:{axis}")
     else:
         ax_v.set_title(f"v_{sym} before saturation", loc="left")
     for ax, unit in zip(column, ("rad", "rad", "rad", "V", "V"), strict=True):
@@ -431,7 +460,7 @@ def _column(column, runs: Sequence[PlottedRun], axis: str, layout: Layout, end: 
         ax.set_xlabel("time [s]")
 
 
-def _look(index: int) -> dict[str, str]:
+def _look(index: int) -> dict[str, Any]:
     return {"color": COLORS[index % len(COLORS)], "ls": STYLES[index % len(STYLES)]}
 
 
@@ -521,12 +550,12 @@ def _reanchors(ax: Axes, run: PlottedRun, axis: str, index: int, layout: Layout)
 
 
 def _legend(fig: Figure, runs: Sequence[PlottedRun], layout: Layout) -> None:
-    """One legend above the panels (off every panel's data): the runs, then what the marks
+    """One legend below the panels (off every panel's data): the runs, then what the marks
     mean (only those that are drawn)."""
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
 
-    handles = [
+    handles: list[Artist] = [
         Line2D(
             [],
             [],
