@@ -95,9 +95,16 @@ def _axes(fig, gid: str):
 
 
 def _original_funnel(run, axis: str) -> np.ndarray:
-    """I(ω(t)) of the run's original funnel from its closed form (DESIGN §2), clock from 0."""
+    """The run's original funnel from its closed form (DESIGN §2), clock from 0: ρ(t) for
+    conventional PPC (unset ρ∞, l: the global funnel's end I(k_m) and λ), else I(ω(t))."""
     law = run.config.controller
     t = run.column("time_s")
+    if run.config.run.variant == "classic_ppc":
+        c = law.classic
+        end = np.sqrt(law.vartheta) * law.k_m / np.sqrt(1 - law.k_m**2)
+        rho_inf = end if c.rho_inf is None else c.rho_inf
+        decay = law.decay if c.decay is None else c.decay
+        return (c.rho0 - rho_inf) * np.exp(-decay * t) + rho_inf
     omega = (1.0 - law.k_m) * np.exp(-law.decay * t) + law.k_m
     with np.errstate(divide="ignore"):
         return np.where(omega < 1.0, np.sqrt(law.vartheta) * omega / np.sqrt(1 - omega**2), np.inf)

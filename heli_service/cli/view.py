@@ -21,6 +21,7 @@ from rich.table import Table
 
 from heli_service import config as config_mod
 from heli_service.cli.common import (
+    EXIT_RUN_FAILED,
     ConfigOpt,
     DurationOpt,
     JsonOpt,
@@ -32,6 +33,7 @@ from heli_service.cli.common import (
     fmt,
     metrics_table,
     out,
+    say_error,
     say_warning,
 )
 from heli_service.cli.run import execute, finish
@@ -41,7 +43,7 @@ from heli_service.errors import ConfigError
 from heli_service.record.export import ExportFormat
 from heli_service.record.figure import FigureSize
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, open_native, serve_web
-from heli_service.run.schema import Status
+from heli_service.run.schema import Status, Variant
 
 if TYPE_CHECKING:  # the record modules load rerun and matplotlib: only when a command needs them
     from heli_service.record.compare import ComparisonWriter
@@ -105,14 +107,18 @@ def comparison_table(
 ) -> Table:
     """Metrics of every run side by side, and each later run against the first: a ratio for
     a continuous metric (``n/a`` where the first run's is 0 or none), a difference for a
-    count (``+3``, ``0``). ``status`` adds a row saying how each run ended."""
+    count (``+3``, ``0``). ``status`` adds a row saying how each run ended; a variant that
+    could not start (the document's ``infeasible``) is named under the table."""
     runs = document["runs"]
     labels = list(runs)
     first, later = labels[0], labels[1:]
+    infeasible = document.get("infeasible", {})
+    said = "".join(f"; {label}: infeasible ({why})" for label, why in infeasible.items())
     table = Table(
         title=title or f"comparison: {' vs '.join(labels)}",
         title_justify="left",
-        caption=f"x/{first}: the ratio to {first}; for counts (integers), the difference (+n)",
+        caption=f"x/{first}: the ratio to {first}; for counts (integers), the difference (+n)"
+        + said,
         caption_justify="left",
     )
     table.add_column("axis")
@@ -214,7 +220,11 @@ def checked_comparison(runs: list[RecordedRun]) -> None:
 def compare(
     recordings: Annotated[
         list[Path] | None,
-        typer.Argument(help="Recordings to compare; none: run with and without global PPC now."),
+        typer.Argument(help="Recordings to compare; none: run the variants now."),
+    ] = None,
+    variants: Annotated[
+        str | None,
+        typer.Option(help="Comma-separated variants to run now (default: ppc,no_ppc,classic_ppc)."),
     ] = None,
     labels: Annotated[
         str | None, typer.Option(help="Comma-separated labels, one per run (default: variants).")
@@ -247,24 +257,29 @@ def compare(
     set_: SetOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
-    """Compare runs with and without global PPC: one recording, a figure, metrics side by side."""
+    """Compare the variants on identical conditions (or recorded runs): one recording, a
+    figure, metrics side by side."""
     from heli_service.record import compare as cmp
 
     label_list = [x.strip() for x in labels.split(",")] if labels else None
+    infeasible: dict[str, str] = {}
     if recordings:
-        if any(v is not None for v in (duration, rate, config_file, x0, seed)) or set_:
+        given = (duration, rate, config_file, x0, seed, variants)
+        if any(v is not None for v in given) or set_:
             raise ConfigError(
-                "run options (--duration, --config, …) apply only when no recordings are given"
+                "run options (--variants, --duration, --config, …) apply only when no "
+                "recordings are given"
             )
         runs = cmp.load_recordings(recordings, label_list)
         checked_comparison(runs)
         outputs = Outputs.checked(record, figure, metrics, config_mod.RecordingConfig().dir, size)
     else:
         cfg = experiment_config(config_file, set_, duration=duration, rate=rate, x0=x0, seed=seed)
-        names = labels_now(label_list)
+        chosen = parse_variants(variants)
+        names = labels_now(label_list, chosen)
         outputs = Outputs.checked(record, figure, metrics, cfg.recording.dir, size)
-        runs = runs_made_now(cfg, names, show_progress=not as_json)
-    document = outputs.write(runs)
+        runs, infeasible = runs_made_now(cfg, names, chosen, show_progress=not as_json)
+    document = outputs.write(runs, infeasible)
     if as_json:
         out.print_json(json.dumps({**document, **outputs.paths()}))
         return
@@ -274,31 +289,55 @@ def compare(
         out.print(f"{name}: {path}")
 
 
-def labels_now(labels: list[str] | None) -> list[str]:
-    """The labels of the two runs made now (``ppc``, ``no_ppc`` unless given)."""
+def parse_variants(text: str | None) -> list[Variant]:
+    """``--variants ppc,classic_ppc`` → the variants in that order (None: all three)."""
+    if text is None:
+        return list(Variant)
+    names = [name.strip() for name in text.split(",")]
+    known = ", ".join(Variant)
+    for name in names:
+        if name not in set(Variant):
+            raise ConfigError(f"--variants: unknown variant {name!r}; use some of: {known}")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"--variants names a variant twice: {text}")
+    return [Variant(name) for name in names]
+
+
+def labels_now(labels: list[str] | None, variants: list[Variant]) -> list[str]:
+    """The labels of the runs made now: one per variant (the variants' names unless given)."""
     from heli_service.record import compare as cmp
 
-    if labels is not None and len(labels) != 2:
-        raise ConfigError("--labels needs two labels when the runs are made now (ppc, no_ppc)")
-    names = labels or ["ppc", "no_ppc"]
+    if labels is not None and len(labels) != len(variants):
+        raise ConfigError(
+            f"--labels needs {len(variants)} labels when the runs are made now, one per variant "
+            f"({', '.join(variants)})"
+        )
+    names = labels or [str(variant) for variant in variants]
     for name in names:
         cmp.check_label(name)
     return names
 
 
 def runs_made_now(
-    cfg: config_mod.Config, labels: list[str], show_progress: bool
-) -> list[RecordedRun]:
-    """Run ``cfg`` with and without global PPC (unrecorded); a failed run ends the command."""
+    cfg: config_mod.Config, labels: list[str], variants: list[Variant], show_progress: bool
+) -> tuple[list[RecordedRun], dict[str, str]]:
+    """Run ``cfg`` once per variant (unrecorded): the runs, and label → reason of the variants
+    that could not start (infeasible). Any other failed run, or no run at all, ends the command."""
     from heli_service.record import compare as cmp
 
-    runs = []
-    for label, variant in zip(labels, cmp.same_conditions(cfg), strict=True):
+    runs, infeasible = [], {}
+    for label, variant in zip(labels, cmp.same_conditions(cfg, variants), strict=True):
         result = execute(variant, record=None, show_progress=show_progress, recording=False)
+        if result.status is Status.INFEASIBLE:
+            infeasible[label] = result.reason
+            continue
         if result.status is not Status.COMPLETED:
             finish(result)
         runs.append(cmp.from_result(result, label))
-    return runs
+    if not runs:
+        say_error("; ".join(infeasible.values()))
+        raise typer.Exit(EXIT_RUN_FAILED)
+    return runs, infeasible
 
 
 @dataclass
@@ -337,12 +376,15 @@ class Outputs:
             check_writable(metrics, "--metrics")
         return cls(recording, figure, metrics, size)
 
-    def write(self, runs: list[RecordedRun]) -> dict[str, Any]:
-        """Write the recording, the figure and the metrics of ``runs``; the metrics document."""
+    def write(
+        self, runs: list[RecordedRun], infeasible: dict[str, str] | None = None
+    ) -> dict[str, Any]:
+        """Write the recording, the figure and the metrics of ``runs`` (the variants in
+        ``infeasible`` only in the metrics); the metrics document."""
         from heli_service.record import compare as cmp
         from heli_service.record.figure import write_figure
 
-        document = cmp.metrics_document(runs)
+        document = cmp.metrics_document(runs, infeasible)
         self.recording.write(runs)
         write_figure(self.figure, runs, title=cmp.figure_title(runs), size=self.size)
         if self.metrics is not None:

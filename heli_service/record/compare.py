@@ -1,4 +1,5 @@
-"""Comparing runs: with vs without global PPC, re-run on identical conditions or read back.
+"""Comparing runs: the variants (global PPC, its ablation, conventional PPC) re-run on identical
+conditions, or runs read back.
 
 A comparison is a list of :class:`~heli_service.record.readback.RecordedRun` (label, samples,
 events, recording properties, typed config, metrics), made either from fresh
@@ -26,7 +27,7 @@ from pathlib import Path
 from typing import Any, TypeGuard
 
 from heli_service.config import Config
-from heli_service.core.metrics import METRIC_UNITS
+from heli_service.core.metrics import METRIC_UNITS, Outcome
 from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import (
@@ -50,6 +51,7 @@ from heli_service.record.writer import (
     send_styles,
 )
 from heli_service.run.result import RunResult, json_safe
+from heli_service.run.schema import Variant
 
 LABEL_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
 
@@ -347,7 +349,9 @@ def _send_run(rec, run: RecordedRun, index: int) -> None:
         send_event(rec, event, root)
 
 
-def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
+def metrics_document(
+    runs: Sequence[RecordedRun], infeasible: Mapping[str, str] | None = None
+) -> dict[str, Any]:
     """The comparison in numbers (JSON-safe: ∞ and NaN become null).
 
     ``runs``: each run's metrics (``{label: {"pitch": {...}, "yaw": {...}, …}}``, passed
@@ -357,7 +361,8 @@ def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
     ``differences``: its counts (integer metrics, and ``deadline_misses``) minus the first
     run's; ``deadline_misses``: each run's (null: not recorded); ``config_diff``:
     :func:`config_diff`; ``conditions_differ``: the keys of it that
-    are :data:`CONDITIONS`.
+    are :data:`CONDITIONS`; ``infeasible`` (only when given): label → reason of the variants
+    that could not start (not among ``runs``).
     """
     first = runs[0]
     ratios: dict[str, dict[str, dict[str, float | None]]] = {}
@@ -380,10 +385,13 @@ def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
             int(b) - int(a) if is_count(a) and is_count(b) else None
         )
     diff = config_diff(runs)
+    extra = {"infeasible": dict(infeasible)} if infeasible else {}
     return json_safe(
         {
+            **extra,
             "runs": {run.label: run.metrics for run in runs},
-            "outcome": {run.label: str(run.outcome) for run in runs},
+            "outcome": {run.label: str(run.outcome) for run in runs}
+            | {label: str(Outcome.INFEASIBLE) for label in infeasible or {}},
             "units": METRIC_UNITS,
             "ratios_to": first.label,
             "ratios": ratios,
@@ -440,9 +448,9 @@ def ratio(value: Any, reference: Any) -> float | None:
     return None if math.isnan(quotient) else quotient
 
 
-def same_conditions(cfg: Config) -> list[Config]:
-    """The two variants of ``cfg``: identical but for ``run.global_ppc``."""
+def same_conditions(cfg: Config, variants: Sequence[Variant] = tuple(Variant)) -> list[Config]:
+    """``cfg`` once per variant (default all three): identical but for ``run.variant``."""
     return [
-        cfg.model_copy(update={"run": cfg.run.model_copy(update={"global_ppc": g})})
-        for g in (True, False)
+        cfg.model_copy(update={"run": cfg.run.model_copy(update={"variant": variant})})
+        for variant in variants
     ]

@@ -13,11 +13,11 @@ Ten panels, pitch on the left and yaw on the right, lettered (a)-(j) row by row:
 * (i, j) the applied U(v), the same window.
 
 On the funnel panels, where a run's |e| is at or above the bound it is judged against
-(:func:`judged_bound`: the original funnel I(ω(t)), clock from t = 0, as the metrics'
-``time_in_bound``/``violations`` judge it) is shaded in the run's colour, with a strip per run
-at the panel's top edge; each re-anchor (a funnel event, the funnel clock reset to 0) is a
-tick ▲ at the panel's bottom edge in the run's colour; the funnel in force after a re-anchor
-is dotted. One legend below the panels, off the data. Each run has its own colour and line
+(:func:`judged_bound`: the run's original funnel, clock from t = 0, I(ω(t)) or ρ(t) for
+conventional PPC, as the metrics' ``time_in_bound``/``violations`` judge it) is shaded in the
+run's colour, with a strip per run at the panel's top edge; each re-anchor (a funnel event,
+the funnel clock reset to 0) is a tick ▲ at the panel's bottom edge in the run's colour; the
+funnel in force after a re-anchor is dotted. One legend below the panels, off the data. Each run has its own colour and line
 style (the comparison dashboard's run colours, :data:`~heli_service.record.contract.RUN_PALETTES`).
 
 :func:`draw_figure` returns the :class:`matplotlib.figure.Figure` (tests inspect it); the
@@ -40,11 +40,10 @@ import numpy as np
 
 from heli_service.config import Config
 from heli_service.core.model import AXES
-from heli_service.core.ppc import original_bound
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import RUN_PALETTES
-from heli_service.run.result import Event
-from heli_service.run.schema import EventKind
+from heli_service.run.result import Event, original_funnel
+from heli_service.run.schema import EventKind, Variant
 
 if TYPE_CHECKING:
     from matplotlib.artist import Artist
@@ -68,9 +67,6 @@ ZOOM_S = 2.0
 #: v is shown up to this many times the plant's voltage limit on the axis (±72 V at ±24 V:
 #: the dashboard's v panel, "zoomed to ±3·24 V" in the contract, says the same).
 V_CLIP_FACTOR = 3.0
-#: Variants whose recorded bound is their own funnel (conventional PPC's ρ(t), which no
-#: re-anchor moves), judged against it from t = 0 instead of the global funnel I(ω(t)).
-OWN_BOUND_VARIANTS = frozenset({"classic_ppc"})
 
 STYLES = ("-", "--", ":", "-.")
 #: Run i's colour: its pitch-like colour in the comparison dashboard (RGBA → #rrggbb).
@@ -128,18 +124,19 @@ def figure_format(path: Path) -> str:
 
 
 def judged_bound(run: PlottedRun, axis: str) -> np.ndarray:
-    """The bound [rad] each sample of ``run``'s ``axis`` is judged against, from t = 0.
+    """The bound [rad] each sample of ``run``'s ``axis`` is judged against, from t = 0: the
+    run's original funnel (:func:`heli_service.run.result.original_funnel`, what the metrics'
+    ``time_in_bound`` and ``violations`` judge against: I(ω(t)) for global PPC and its
+    ablation, ρ(t) for conventional PPC; no re-anchor moves it). The one place the figure
+    decides it; the same on both axes today, per axis should a law ever differ."""
+    del axis  # both axes share the law's funnel parameters
+    return original_funnel(run.column("time_s"), run.config)
 
-    The one place the figure decides it: the run's original global funnel I(ω(t)) from the
-    controller's k_m, λ, ϑ (:func:`heli_service.core.ppc.original_bound`, as the metrics'
-    ``time_in_bound`` and ``violations`` are computed: no re-anchor moves it, and the ablation
-    is judged against the same funnel); for a variant of :data:`OWN_BOUND_VARIANTS`, its own
-    recorded bound ρ(t) (a gap read as ∞).
-    """
-    if str(run.properties.get("variant")) in OWN_BOUND_VARIANTS:
-        return np.nan_to_num(run.column(f"bound_{axis}"), nan=np.inf)
-    law = run.config.controller
-    return original_bound(run.column("time_s"), law.k_m, law.decay, law.vartheta)
+
+def own_funnel(run: PlottedRun) -> bool:
+    """The run is judged against a funnel of its own kind, ρ(t) (conventional PPC), not the
+    global funnel I(ω(t)) the other variants share."""
+    return run.config.run.variant is Variant.CLASSIC_PPC
 
 
 def breach_intervals(
@@ -572,25 +569,28 @@ def _legend(fig: Figure, runs: Sequence[PlottedRun], layout: Layout) -> None:
     alone = sorted({members[0] for members in groups if len(members) == 1})
     if shared:
         names = ", ".join(runs[i].label for i in shared)
+        kind = "±ρ(t)" if all(own_funnel(runs[i]) for i in shared) else "±I(ω(t))"
         handles.append(
             Line2D(
                 [],
                 [],
                 lw=layout.thin_w,
                 **SHARED_FUNNEL,
-                label=f"±I(ω(t)), t from 0: funnel of {names}",
+                label=f"{kind}, t from 0: funnel of {names}",
             )
         )
     for i in alone:
         run = runs[i]
-        own = str(run.properties.get("variant")) in OWN_BOUND_VARIANTS
+        own = own_funnel(run)
         handles.append(
             Line2D(
                 [],
                 [],
                 lw=layout.thin_w,
                 **_look(i),
-                label=f"thin: {run.label}'s funnel " + ("±ρ(t)" if own else "±I(ω(t))"),
+                label=f"thin: {run.label}'s funnel "
+                + ("±ρ(t)" if own else "±I(ω(t))")
+                + ", t from 0",
             )
         )
     if any(reanchor_times(run, axis) for run in runs for axis in AXES):

@@ -19,7 +19,7 @@ from heli_service import __version__
 from heli_service.config import Config
 from heli_service.core.metrics import METRIC_UNITS, Outcome, run_metrics, tracking_outcome
 from heli_service.core.model import AXES
-from heli_service.core.ppc import original_bound
+from heli_service.core.ppc import classic_original_bound, original_bound
 from heli_service.run.schema import COLUMN, EventKind, Status, Variant
 
 Scalar = str | int | float | bool
@@ -174,7 +174,7 @@ def run_stopped(
 def new_run_info(cfg: Config, plant_kind: str) -> RunInfo:
     """A readable, unique, time-sortable run id: ``20261213T080102Z-ppc-3fa2c1``."""
     now = datetime.now(UTC)
-    variant = Variant.of(cfg.run.global_ppc)
+    variant = cfg.run.variant
     run_id = f"{now:%Y%m%dT%H%M%SZ}-{variant}-{uuid.uuid4().hex[:6]}"
     return RunInfo(run_id, now, variant, plant_kind, cfg)
 
@@ -192,14 +192,13 @@ def metrics_of(
     samples: np.ndarray, events: Iterable[Event], cfg: Config
 ) -> dict[str, dict[str, float]]:
     """The metrics of a sample table and its events under the run's config ``cfg`` (live
-    runs and read-back runs alike): the original funnel from the controller's k_m, λ, ϑ, the
-    settling window and band and the period from ``cfg.run``."""
+    runs and read-back runs alike): the original funnel of the run's law (:func:`original_funnel`),
+    the settling window and band and the period from ``cfg.run``."""
 
     def pair(name: str) -> np.ndarray:
         return samples[:, [COLUMN[f"{name}_pitch"], COLUMN[f"{name}_yaw"]]]
 
     time_s = samples[:, COLUMN["time_s"]]
-    law = cfg.controller
     return run_metrics(
         time_s,
         pair("e"),
@@ -208,12 +207,22 @@ def metrics_of(
         pair("u"),
         funnel_counts(events),
         cfg.run.settle_s,
-        original_bounds=original_bound(time_s, law.k_m, law.decay, law.vartheta),
+        original_bounds=original_funnel(time_s, cfg),
         psi=pair("psi"),
         period_s=1.0 / cfg.run.rate_hz,
         settling_band_rad=cfg.run.settling_band_rad,
-        law_uses_psi=cfg.run.global_ppc,
+        law_uses_psi=cfg.run.variant is not Variant.NO_PPC,  # classic: Ψ is e/ρ
     )
+
+
+def original_funnel(time_s: np.ndarray, cfg: Config) -> np.ndarray:
+    """The half-width [rad] of the run's original funnel (clock from t = 0) at ``time_s`` [s]:
+    ρ(t) for conventional PPC, I(ω(t)) from the controller's k_m, λ, ϑ otherwise."""
+    law = cfg.controller
+    if cfg.run.variant is Variant.CLASSIC_PPC:
+        rho0, rho_inf, decay = cfg.controller_params().classic_funnel()
+        return classic_original_bound(time_s, rho0, rho_inf, decay)
+    return original_bound(time_s, law.k_m, law.decay, law.vartheta)
 
 
 #: How a run ended that loses it whatever its samples say: a safety trip, a driver fault, a
