@@ -332,9 +332,8 @@ def test_screen_size_and_bad_suffix(made, tmp_path):
 
 
 def test_three_runs_each_in_its_own_colour_and_style(made):
-    from dataclasses import replace
-
-    runs = [*read_runs(made / "hard.rrd"), replace(read_runs(made / "paper.rrd")[0], label="third")]
+    runs = read_runs(made / "paper.rrd")  # heli compare runs the three variants
+    assert [run.label for run in runs] == ["ppc", "no_ppc", "classic_ppc"]
     fig = draw_figure(runs, None, FigureSize.PAPER)
     (legend,) = fig.legends
     handles = legend.legend_handles[: len(runs)]
@@ -348,6 +347,8 @@ def test_three_runs_each_in_its_own_colour_and_style(made):
             (line.get_color(), line.get_linestyle()) == look and np.array_equal(line.get_ydata(), e)
             for line in ax.lines
         )
+    labels = [text.get_text() for text in legend.get_texts()]
+    assert any("classic_ppc's funnel ±ρ(t)" in label for label in labels), labels
 
 
 def test_dashboard_colours_each_funnel_and_chooses_ranges(made):
