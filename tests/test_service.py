@@ -434,7 +434,12 @@ def test_signal_exits_within_5_s_with_the_recording_complete(tmp_path, how):
     with client(srv.endpoint) as s:
         started, err = ask(s, "start", {"duration_s": 30.0})
         assert err is None
-    time.sleep(1.5)
+        deadline = time.monotonic() + 30  # the signal lands in a running run, however loaded
+        while time.monotonic() < deadline:
+            status, _ = ask(s, "status")
+            if status and status["state"] == "running" and status["samples"] > 200:
+                break
+            time.sleep(0.05)
     began = time.monotonic()
     srv.proc.send_signal(how)
     code = srv.proc.wait(timeout=5)
