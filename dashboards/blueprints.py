@@ -18,6 +18,7 @@ from heli_service.record.contract import (
     EVENTS_ENTITY,
     EVENTS_PANEL,
     RUNS_ROOT,
+    TIME_TIMELINE,
     Entity,
     entity_path,
     run_root,
@@ -36,11 +37,29 @@ def _layout(views: list[rrb.TimeSeriesView], events: rrb.TextLogView) -> rrb.Blu
     )
 
 
-def single_run(prefix: str = "") -> rrb.Blueprint:
-    """The dashboard of one run whose entities live under ``prefix`` ("" for a plain run)."""
+def _window(window_s: float | None) -> rrb.VisibleTimeRange | None:
+    """The last ``window_s`` seconds before the time cursor (None: the whole run)."""
+    if window_s is None:
+        return None
+    return rrb.VisibleTimeRange(
+        TIME_TIMELINE,
+        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
+        end=rrb.TimeRangeBoundary.cursor_relative(),
+    )
+
+
+def single_run(prefix: str = "", window_s: float | None = None) -> rrb.Blueprint:
+    """The dashboard of one run whose entities live under ``prefix`` ("" for a plain run).
+
+    ``window_s``: each panel shows only the last ``window_s`` seconds [s] before the time
+    cursor, which follows the newest sample in a live view (``heli monitor --view``).
+    """
     views = [
         rrb.TimeSeriesView(
-            name=entity.panel, origin=entity_path(prefix, entity.path), axis_y=_axis(entity)
+            name=entity.panel,
+            origin=entity_path(prefix, entity.path),
+            axis_y=_axis(entity),
+            time_ranges=_window(window_s),
         )
         for entity in ENTITY_TABLE
     ]

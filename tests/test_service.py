@@ -7,6 +7,7 @@ wait is bounded, every session is closed.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shutil
@@ -17,6 +18,7 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
 from conftest import ROOT, Lines, free_port, heli, heli_exe
@@ -886,3 +888,145 @@ def test_mtls(lab_certificates):
     finally:
         code, _ = srv.stop()
     assert code == 0
+
+
+# -- the monitor's recording (`heli monitor --rrd`) ------------------------------------------
+def entity_rows(path: Path) -> dict[str, int]:
+    """Rows of scalars per entity path in ``path``, counted from the raw chunks."""
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, int] = {}
+    for chunk in RrdReader(str(path)).stream():
+        batch = chunk.to_record_batch()
+        if "Scalars:scalars" in batch.schema.names and "step" in batch.schema.names:
+            entity = str(chunk.entity_path)
+            rows[entity] = rows.get(entity, 0) + batch.num_rows
+    return rows
+
+
+def same_metrics(a: dict, b: dict, tol: float = 1e-9) -> list[str]:
+    """The metric names (axis.name) whose values differ by more than ``tol`` (NaN = NaN)."""
+    bad = []
+    for axis in a:
+        for name, x in a[axis].items():
+            y = b[axis][name]
+            if not ((math.isnan(x) and math.isnan(y)) or abs(x - y) <= tol):
+                bad.append(f"{axis}.{name}: {x} vs {y}")
+    return bad
+
+
+def test_a_monitor_started_before_the_service_records_the_runs_as_the_service_did(
+    tmp_path, cli_env
+):
+    """`heli monitor --rrd` waits for a service that is not up, then records each run it sees
+    as a recording of its own: every contract entity with ≥ 99.5 % of the samples, the same
+    numbers as the service's recording, metrics equal within 1e-9, readable by report and
+    compare."""
+    from heli_service.record.contract import ENTITY_TABLE, entity_path
+    from heli_service.run.result import metrics_of
+    from heli_service.run.schema import COLUMN
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    target = tmp_path / "mon.rrd"
+    watcher = JsonMonitor(endpoint, "--rrd", str(target), "--runs", "2", "--timeout", "60")
+    srv = None
+    try:
+        watcher.wait_for("waiting")
+        srv = Server(tmp_path / "rec", endpoint=endpoint)
+        watcher.wait_for("monitor: rig1: idle")
+        with client(endpoint) as s:
+            first, err = ask(s, "start", {"duration_s": 2.0})
+            assert err is None, err
+            watcher.wait_for(f"running {first['started']}")
+            served = wait_idle(s)["last_run"]
+            assert served["run_id"] == first["started"] and served["status"] == "completed"
+            second, err = ask(s, "start", {"duration_s": 0.5, "variant": "no_ppc"})
+            assert err is None, err
+            code, _ = watcher.finish(60)
+            assert code == 0, watcher.states.seen
+    finally:
+        watcher.finish(5)
+        if srv is not None:
+            srv.stop()
+    later = tmp_path / f"mon-{second['started']}.rrd"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.is_file()) == sorted(
+        [target.name, later.name]
+    )
+    rows = entity_rows(target)
+    for entity in ENTITY_TABLE:
+        assert rows.get(entity_path("", entity.path), 0) >= 0.995 * 2000, (entity.path, rows)
+    own, seen = read_run(served["recording"]), read_run(target)
+    assert seen.properties["run_id"] == first["started"]
+    assert seen.config.model_dump() == own.config.model_dump()  # from heli/<rig>/run/info
+    assert seen.result["status"] == "completed" and seen.result["received"] >= 1990
+    kinds = [str(e.kind) for e in seen.events]
+    assert kinds[0] == "run_started" and kinds[-1] == "run_stopped"
+    assert [e.kind for e in seen.events] == [e.kind for e in own.events]
+    steps = np.intersect1d(own.column("step"), seen.column("step"))
+    assert len(steps) >= 0.995 * 2000
+    mine = own.samples[np.isin(own.column("step"), steps)]
+    theirs = seen.samples[np.isin(seen.column("step"), steps)]
+    others = [i for name, i in COLUMN.items() if name != "period_s"]
+    assert np.array_equal(mine[:, others], theirs[:, others], equal_nan=True)
+    assert np.all(np.isnan(theirs[:, COLUMN["period_s"]]))  # not in the telemetry
+    bad = same_metrics(
+        metrics_of(mine, own.events, own.config), metrics_of(theirs, seen.events, seen.config)
+    )
+    assert not bad, bad
+    assert read_run(later).properties["variant"] == "no_ppc"
+    report = heli("report", str(target), cwd=tmp_path, env=cli_env)
+    assert report.returncode == 0 and "completed" in report.stdout, report.stderr
+    compared = heli("compare", str(target), str(later), cwd=tmp_path, env=cli_env)
+    assert compared.returncode == 0, compared.stderr
+
+
+def test_a_run_through_a_router_is_monitored_into_a_recording(tmp_path):
+    hub = f"tcp/127.0.0.1:{free_port()}"
+    router = subprocess.Popen(
+        [heli_exe(), "router", "--listen", hub], stdout=subprocess.PIPE, stderr=subprocess.PIPE
+    )
+    rig = watcher = None
+    target = tmp_path / "through-router.rrd"
+    try:
+        assert router.stdout.readline().startswith(b"heli router: listening on")
+        rig = Server(tmp_path / "rec", ["--rig", "rigR", "--connect", hub])
+        watcher = JsonMonitor(hub, "--rig", "rigR", "--rrd", str(target), "--runs", "1")
+        watcher.wait_for("monitor: rigR: idle")
+        with client(hub) as s:
+            started, err = ask(s, "start", {"duration_s": 1.0}, rig="rigR")
+            assert err is None, err
+            code, samples = watcher.finish(60)
+            assert code == 0, watcher.states.seen
+            wait_idle(s, rig="rigR")
+    finally:
+        if watcher is not None:
+            watcher.finish(5)
+        if rig is not None:
+            assert rig.stop()[0] == 0
+        router.send_signal(signal.SIGTERM)
+        router.wait(10)
+    run = read_run(target)
+    assert run.properties["run_id"] == started["started"] and len(run.samples) >= 995
+    assert run.result["status"] == "completed"
+
+
+def test_the_monitor_role_records_a_run_with_its_config(secure_server, tmp_path):
+    """The secure config lets a monitor read `heli/<rig>/run/info`: its recording reads back."""
+    target = tmp_path / "secure.rrd"
+    watcher = JsonMonitor(
+        secure_server.endpoint,
+        *("--user", "monitor", "--password", PASSWORDS["monitor"]),
+        *("--rrd", str(target), "--runs", "1"),
+    )
+    try:
+        watcher.wait_for("monitor: rig1: idle")
+        with client(secure_server.endpoint, "operator", PASSWORDS["operator"]) as s:
+            _, err = ask(s, "start", {"duration_s": 1.0})
+            assert err is None, err
+            code, _ = watcher.finish(60)
+            assert code == 0, watcher.states.seen
+            wait_idle(s)
+    finally:
+        watcher.finish(5)
+    run = read_run(target)
+    assert len(run.samples) >= 995 and run.config.run.rate_hz == 1000.0

@@ -22,9 +22,12 @@ from heli_service.cli.common import (
     out,
     parse_x0,
     say_error,
+    say_note,
     stop_on_signals,
 )
 from heli_service.errors import ConfigError
+from heli_service.record.contract import LIVE_WINDOW_S
+from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
 from heli_service.service.protocol import (
     DEFAULT_ENDPOINT,
     DEFAULT_RIG,
@@ -180,58 +183,158 @@ def monitor(
     password: PasswordOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Decoded samples as JSON lines.")] = False,
     count: Annotated[int | None, typer.Option(help="Stop after N samples.", min=1)] = None,
+    runs: Annotated[
+        int | None,
+        typer.Option(help="Stop once N runs have ended (after their last samples).", min=1),
+    ] = None,
     timeout: Annotated[
         float | None, typer.Option(help="Give up when no sample came for this long [s].")
+    ] = None,
+    view: Annotated[
+        bool, typer.Option("--view", help="Live Rerun dashboard of the rig (native viewer).")
+    ] = False,
+    web: Annotated[
+        bool, typer.Option("--web", help="With --view: serve the web viewer on 127.0.0.1.")
+    ] = False,
+    view_port: Annotated[
+        int, typer.Option(help="With --view --web: HTTP port.")
+    ] = DEFAULT_WEB_PORT,
+    view_grpc_port: Annotated[
+        int, typer.Option(help="With --view: the viewer's gRPC port.")
+    ] = DEFAULT_GRPC_PORT,
+    window: Annotated[
+        float, typer.Option(help="With --view: the panels' rolling time window [s].", min=0.1)
+    ] = LIVE_WINDOW_S,
+    rrd: Annotated[
+        Path | None,
+        typer.Option(
+            "--rrd",
+            help="Write what the monitor receives to this recording (later runs beside it, "
+            "<stem>-<run id>.rrd); readable by heli report and heli compare.",
+        ),
     ] = None,
 ) -> None:
     """Watch a rig live: run state, angles, errors against the funnel, voltages, ‖Ŵ‖, gaps.
 
     Waits for a service that is not up yet (or went away). With --json, samples are JSON
-    lines on stdout and run-state changes are lines on stderr.
+    lines on stdout and run-state changes are lines on stderr. --view streams the rig's
+    telemetry into the Rerun dashboard of a recording (--web: in a browser), --rrd into a file.
     """
     from heli_service.cli.monitor_view import LiveView
     from heli_service.service.client import monitor as run_monitor
 
     endpoint = endpoint_of(connect, rig, zenoh_cfg, user, password)
-    if as_json:
-        _monitor_json(endpoint, count, timeout)
-        return
-    view = LiveView(endpoint.rig, console=out)
-    with view:
-        try:
-            stats = run_monitor(
-                endpoint,
-                view.on_sample,
-                count=count,
-                timeout_s=timeout,
-                on_idle=view.on_idle,
-                on_state=view.on_state,
-            )
-        except KeyboardInterrupt:
+    if web and not view:
+        raise ConfigError("--web goes with --view (heli monitor --view --web)")
+    recorder, server = _live_outputs(view, web, view_port, view_grpc_port, window, rrd)
+    try:
+        if as_json:
+            _monitor_json(endpoint, count, runs, timeout, recorder)
             return
-    out.print(f"{stats.received} samples received, {stats.gaps} gaps ({stats.missing} missing)")
+        live = LiveView(endpoint.rig, console=out)
+        hooks = _hooks(live, recorder)
+        with live:
+            try:
+                stats = run_monitor(endpoint, count=count, runs=runs, timeout_s=timeout, **hooks)
+            except KeyboardInterrupt:
+                return
+        out.print(
+            f"{stats.received} samples received of {stats.expected} expected, "
+            f"{stats.gaps} gaps ({stats.missing} missing)"
+        )
+    finally:
+        if recorder is not None:
+            recorder.close()
+        if server is not None:
+            server.stop()
 
 
-def _monitor_json(endpoint, count: int | None, timeout: float | None) -> None:
+def _live_outputs(view: bool, web: bool, web_port: int, grpc_port: int, window: float, rrd):
+    """The monitor's Rerun side (None without --view or --rrd) and the web viewer it serves."""
+    from heli_service.record import viewer
+    from heli_service.record.live import LiveRecorder
+
+    if not view and rrd is None:
+        return None, None
+    server = None
+    url = None
+    if view:
+        if web or not viewer.has_display():
+            if not web:
+                err.print("no display: serving the web viewer instead (--web)")
+            server = viewer.serve_web([], web_port=web_port, grpc_port=grpc_port, live=True)
+            print(f"web viewer: {server.url}", flush=True)
+        else:
+            viewer.spawn_native_live(grpc_port)
+        url = viewer.live_url(grpc_port)
+
+    def told(path: Path, whole: bool) -> None:
+        if whole:
+            err.print(f"recording: {path}")
+        else:
+            say_note(f"{path} holds a run whose end this monitor did not see")
+
+    try:
+        return LiveRecorder(rrd=rrd, stream_url=url, window_s=window, on_file=told), server
+    except BaseException:
+        if server is not None:
+            server.stop()
+        raise
+
+
+def _hooks(view, recorder) -> dict[str, Any]:
+    """The monitor's callbacks: the terminal (or JSON) view, and the recorder beside it."""
+    if recorder is None:
+        return {"on_sample": view.on_sample, "on_idle": view.on_idle, "on_state": view.on_state}
+
+    def sample(values, stats) -> None:
+        view.on_sample(values, stats)
+        recorder.on_sample(values, stats)
+
+    def idle(stats) -> None:
+        view.on_idle(stats)
+        recorder.on_idle(stats)
+
+    return {
+        "on_sample": sample,
+        "on_idle": idle,
+        "on_state": view.on_state,
+        "on_event": recorder.on_event,
+        "on_run_info": recorder.on_run_info,
+    }
+
+
+class _JsonView:
     """Samples as JSON lines on stdout, the run's state changes as lines on stderr."""
-    from heli_service.service.client import monitor as run_monitor
-    from heli_service.service.protocol import state_key
 
-    def emit(values, stats) -> None:
+    def __init__(self, rig: str) -> None:
+        self.rig = rig
+
+    def on_sample(self, values, stats) -> None:
         strict = {
             k: v if not isinstance(v, float) or math.isfinite(v) else None
             for k, v in values.items()
         }  # JSON has no ∞: a funnel start's bound is null
         sys.stdout.write(json.dumps(strict) + "\n")
 
+    def on_idle(self, stats) -> None:
+        pass
+
+    def on_state(self, stats) -> None:
+        print(f"monitor: {stats.describe(self.rig)}", file=sys.stderr, flush=True)
+
+
+def _monitor_json(endpoint, count: int | None, runs, timeout: float | None, recorder) -> None:
+    """Samples as JSON lines on stdout, the run's state changes as lines on stderr."""
+    from heli_service.service.client import monitor as run_monitor
+    from heli_service.service.protocol import state_key
+
     def ready() -> None:
         print(f"monitor: subscribed to {state_key(endpoint.rig)}", file=sys.stderr, flush=True)
 
-    def state(stats) -> None:
-        print(f"monitor: {stats.describe(endpoint.rig)}", file=sys.stderr, flush=True)
-
+    hooks = _hooks(_JsonView(endpoint.rig), recorder)
     try:
-        run_monitor(endpoint, emit, count=count, timeout_s=timeout, on_ready=ready, on_state=state)
+        run_monitor(endpoint, count=count, runs=runs, timeout_s=timeout, on_ready=ready, **hooks)
     except KeyboardInterrupt:
         pass
     sys.stdout.flush()

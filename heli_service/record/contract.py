@@ -160,6 +160,10 @@ EVENT_LEVELS: Mapping[EventKind, str] = {
 }
 
 
+#: The live dashboard's rolling window (``heli monitor --view``): each panel shows the last
+#: this many seconds before the time cursor [s].
+LIVE_WINDOW_S = 10.0
+
 #: A comparison recording holds run ``<label>`` under ``/<RUNS_ROOT>/<label>/``.
 RUNS_ROOT = "runs"
 

@@ -40,6 +40,7 @@ from heli_service.service.protocol import (
     error_message,
     event_key,
     operator_key,
+    run_info_key,
     schema_key,
     state_key,
 )
@@ -192,7 +193,10 @@ class MonitorStats:
     gaps: int = 0  #: jumps in the step sequence within the run
     missing: int = 0  #: samples skipped by those jumps
     run_id: str = ""
+    first_step: int | None = None  #: the run's first step this monitor received
     last_step: int | None = None
+    rate_hz: float = 0.0  #: the run's control rate (its ``run_started`` event); 0: not heard
+    runs_ended: int = 0  #: runs whose ``run_stopped`` this monitor received
     total: int = 0  #: samples of every run since the monitor started
     #: connecting, waiting, a :class:`ServiceState`, or how the run ended (a :class:`Status`)
     state: str = "connecting"
@@ -202,8 +206,9 @@ class MonitorStats:
 
     def new_run(self, run_id: str) -> None:
         """A run began: its counters start from zero."""
-        self.run_id, self.last_step = run_id, None
+        self.run_id, self.first_step, self.last_step = run_id, None, None
         self.received = self.gaps = self.missing = 0
+        self.rate_hz = 0.0
         self.window.clear()
 
     def add(self, run_id: str, step: int) -> None:
@@ -218,6 +223,8 @@ class MonitorStats:
         if self.last_step is not None and step > self.last_step + 1:
             self.gaps += 1
             self.missing += step - self.last_step - 1
+        if self.first_step is None:
+            self.first_step = step
         self.last_step = step
         self.window.append(now)
         cutoff = now - 1.0
@@ -231,13 +238,23 @@ class MonitorStats:
             if message.run_id != self.run_id:
                 self.new_run(message.run_id)
             self.state, self.reason = ServiceState.RUNNING, ""
+            self.rate_hz = float(event.data.get("rate_hz") or 0.0)
         elif event.kind is EventKind.RUN_STOPPED:
             self.state = str(event.data.get("status", Status.STOPPED))
             self.reason = str(event.data.get("reason", ""))
+            self.runs_ended += 1
 
     @property
-    def rate_hz(self) -> float:
+    def received_per_s(self) -> float:
+        """Samples received in the last second [1/s]."""
         return float(len(self.window))
+
+    @property
+    def expected(self) -> int:
+        """Samples the run sent from the first this monitor received to the latest."""
+        if self.first_step is None or self.last_step is None:
+            return 0
+        return self.last_step - self.first_step + 1
 
     def describe(self, rig: str) -> str:
         """One line: the rig's run state, with the run id and the reason where there is one."""
@@ -258,18 +275,25 @@ def monitor(
     on_idle: Callable[[MonitorStats], None] | None = None,
     on_ready: Callable[[], None] | None = None,
     on_state: Callable[[MonitorStats], None] | None = None,
+    on_event: Callable[[EventMessage], None] | None = None,
+    on_run_info: Callable[[dict[str, Any]], None] | None = None,
+    runs: int | None = None,
     retry_s: float = 0.5,
     idle_every_s: float = 0.1,
+    linger_s: float = 0.5,
 ) -> MonitorStats:
     """Subscribe to the rig's state and events; call ``on_sample`` for each decoded sample.
 
     Waits (``on_state`` with state "waiting") for a service that is not up yet, or that went
     away, and carries on when it comes. Follows the run state from the service's events
-    (``on_state`` at each change) and resets the counters per run. Stops after ``count``
-    samples, or when nothing came for ``timeout_s`` seconds (CommandError if no sample came
-    at all; the same bounds the wait for the service), or on Ctrl-C.
+    (``on_state`` at each change) and resets the counters per run; ``on_event`` gets every
+    event, ``on_run_info`` each run's identity and config (``heli/<rig>/run/info``: put at
+    the run's start, asked for once when the monitor joins). Stops after ``count`` samples,
+    ``linger_s`` after the end of the ``runs``-th run (late samples still come in), when
+    nothing came for ``timeout_s`` seconds (CommandError if no sample came at all; the same
+    bounds the wait for the service), or on Ctrl-C.
     """
-    watch = _Watch(endpoint, on_state, timeout_s)
+    watch = _Watch(endpoint, on_state, timeout_s, on_event, on_run_info)
     with watch.connect(retry_s) as session:
         alive = session.liveliness().declare_subscriber(
             alive_key(endpoint.rig), watch.inbound(Inbound.ALIVE), history=True
@@ -277,6 +301,7 @@ def monitor(
         events = session.declare_subscriber(
             event_key(endpoint.rig, "*"), watch.inbound(Inbound.EVENT)
         )
+        infos = session.declare_subscriber(run_info_key(endpoint.rig), watch.inbound(Inbound.INFO))
         try:
             layout = watch.wait_for_service(session)
             samples = session.declare_subscriber(
@@ -291,8 +316,17 @@ def monitor(
                 session.get(
                     cmd_key(endpoint.rig, Op.STATUS), watch.inbound(Inbound.STATUS), timeout=5.0
                 )
+                if on_run_info is not None:  # the run under way, if the monitor joined late
+                    session.get(
+                        run_info_key(endpoint.rig), watch.inbound(Inbound.INFO), timeout=5.0
+                    )
                 last_seen = time.monotonic()
+                ended_at: float | None = None
                 while count is None or watch.stats.total < count:
+                    if runs is not None and watch.stats.runs_ended >= runs:
+                        ended_at = ended_at or time.monotonic()
+                        if time.monotonic() - ended_at >= linger_s:
+                            break
                     try:
                         what, item = watch.inbox.get(timeout=idle_every_s)
                     except queue.Empty:
@@ -319,6 +353,7 @@ def monitor(
             finally:
                 samples.undeclare()
         finally:
+            infos.undeclare()
             events.undeclare()
             alive.undeclare()
     return watch.stats
@@ -331,6 +366,7 @@ class Inbound(Enum):
     EVENT = "event"  #: a run event
     STATE = "state"  #: a sample
     STATUS = "status"  #: the answer to ``status`` asked when the monitor joined
+    INFO = "info"  #: a run's identity and config (put at its start, or the answer to a query)
 
 
 class _Watch:
@@ -342,8 +378,12 @@ class _Watch:
         endpoint: Endpoint,
         on_state: Callable[[MonitorStats], None] | None,
         timeout_s: float | None,
+        on_event: Callable[[EventMessage], None] | None = None,
+        on_run_info: Callable[[dict[str, Any]], None] | None = None,
     ) -> None:
         self.endpoint = endpoint
+        self._on_event = on_event
+        self._on_run_info = on_run_info
         self.stats = MonitorStats()
         self.inbox: queue.SimpleQueue[tuple[Inbound, Any]] = queue.SimpleQueue()
         self._on_state = on_state
@@ -426,6 +466,20 @@ class _Watch:
                 return
             self.stats.on_event(message)
             self.changed()
+            if self._on_event is not None:
+                self._on_event(message)
+        elif what is Inbound.INFO and self._on_run_info is not None:
+            sample = item.ok if isinstance(item, zenoh.Reply) else item
+            if sample is None:  # "no run yet", or the access list keeps it from this monitor
+                return
+            try:
+                info = json.loads(sample.payload.to_bytes())
+            except ValueError:
+                return
+            if isinstance(info, dict) and info.get("run_id"):
+                if info["run_id"] == self.stats.run_id and not self.stats.rate_hz:
+                    self.stats.rate_hz = float(info.get("rate_hz") or 0.0)  # joined late
+                self._on_run_info(info)
 
 
 def _status_says_running(reply: zenoh.Reply, stats: MonitorStats) -> bool:

@@ -6,6 +6,9 @@ Keys, for a rig id ``<rig>``::
     heli/<rig>/event/<kind>     JSON: run_started, run_stopped, funnel, saturation, fault, estop
     heli/<rig>/cmd/<op>         queryables of the service: start, stop, estop, status, reference
     heli/<rig>/schema/state     queryable: the state layout as JSON
+    heli/<rig>/run/info         JSON: the run's identity and full config (the ``heli`` properties
+                                of its recording), put at each start; a queryable answers
+                                with the latest, for a monitor that joins mid-run
     heli/<rig>/alive/service    liveliness token of the service
     heli/<rig>/alive/operator/<id>  liveliness token of an attached operator (``cmd start --attach``)
 
@@ -114,6 +117,11 @@ def cmd_key(rig: str, op: Op | str) -> str:
 def schema_key(rig: str) -> str:
     """Key of the served state layout."""
     return f"heli/{rig}/schema/state"
+
+
+def run_info_key(rig: str) -> str:
+    """Key of the current (or last) run's identity and config, as JSON."""
+    return f"heli/{rig}/run/info"
 
 
 def alive_key(rig: str, service: str = "service") -> str:

@@ -35,6 +35,7 @@ from heli_service.service.protocol import (
     error_body,
     operator_key,
     parse_body,
+    run_info_key,
     schema,
     schema_key,
 )
@@ -155,7 +156,7 @@ class Service:
             manager = self._manager(session, telemetry)
             token = session.liveliness().declare_token(alive_key(self.rig))
             try:
-                self._answer(session, manager)
+                self._answer(session, manager, telemetry)
             finally:
                 manager.close(self._reason)
                 manager.join()
@@ -177,7 +178,7 @@ class Service:
             log=self.log,
         )
 
-    def _answer(self, session: zenoh.Session, manager: RunManager) -> None:
+    def _answer(self, session: zenoh.Session, manager: RunManager, telemetry: Telemetry) -> None:
         """Answer queries until shut down.
 
         Channels polled every POLL_S, not Python callbacks: a callback queryable made
@@ -187,6 +188,7 @@ class Service:
         """
         commands = session.declare_queryable(cmd_key(self.rig, "*"), zenoh.handlers.FifoChannel(64))
         schemas = session.declare_queryable(schema_key(self.rig), zenoh.handlers.FifoChannel(16))
+        infos = session.declare_queryable(run_info_key(self.rig), zenoh.handlers.FifoChannel(16))
         try:
             self.ready.set()
             while not self._shutdown.is_set():
@@ -207,11 +209,25 @@ class Service:
                             json.dumps(schema()),
                             encoding=zenoh.Encoding.APPLICATION_JSON,
                         )
+                query = infos.try_recv()
+                if query is not None:
+                    busy = True
+                    manager.wait_between_samples(COMMAND_WORK_S)
+                    with query:
+                        if telemetry.run_info:
+                            query.reply(
+                                run_info_key(self.rig),
+                                telemetry.run_info,
+                                encoding=zenoh.Encoding.APPLICATION_JSON,
+                            )
+                        else:
+                            query.reply_err(error_body("no run yet"))
                 if not busy:
                     self._shutdown.wait(POLL_S)
         finally:
             commands.undeclare()
             schemas.undeclare()
+            infos.undeclare()
 
     def _command(self, manager: RunManager, query: zenoh.Query) -> None:
         """Reply to one command; ops that wait for I/O get a thread of their own."""

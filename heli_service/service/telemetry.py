@@ -24,6 +24,7 @@ from heli_service.service.protocol import (
     SCHEMA_NAME,
     EventMessage,
     event_key,
+    run_info_key,
     state_key,
     state_packer,
 )
@@ -142,9 +143,17 @@ class Telemetry:
         self.put_cost = LatencyStats()
         self.run_id = ""
         self.samples = 0
+        #: the latest run's ``heli`` properties as JSON text (what ``run/info`` answers)
+        self.run_info = ""
 
     def on_start(self, run) -> None:
         self.run_id = run.run_id
+        # before the first sample: a monitor recording the run needs its config to read it
+        # back (metrics, reports); one put of ~3 kB, off the loop (taps start before it)
+        self.run_info = json.dumps(run.to_json())
+        self.session.put(
+            run_info_key(self.rig), self.run_info, encoding=zenoh.Encoding.APPLICATION_JSON
+        )
         self._attachment = run.run_id.encode()
         self.lateness = LatencyStats()
         self.put_cost = LatencyStats()

@@ -1,0 +1,248 @@
+"""What a monitor sees of a rig, logged into Rerun as a recording is (``heli monitor --view``,
+``--rrd``).
+
+The samples come from the rig's telemetry (``heli/<rig>/state``), the events from its event
+keys and each run's identity and config from ``heli/<rig>/run/info``. They are logged with the
+writer's own functions (:func:`~heli_service.record.writer.send_rows`, ``send_event``,
+``send_styles``, ``send_properties``), so the entity contract, the series styles and the
+dashboard are those of a recording: one source, :mod:`heli_service.record.contract`. Each run
+is its own Rerun recording (recording id = the run id), sent in blocks of
+:data:`BLOCK_S` (one ``send_columns`` per entity). A file is written as ``.partial`` and named
+once the run's end was seen; it reads back like the service's own recording (``heli report``,
+``heli compare``). The telemetry has no ``period_s`` (a subscriber measures its own arrival
+times), so that series is NaN in a monitor's recording; everything else is the loop's numbers.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rerun as rr
+
+from heli_service.record.contract import (
+    APPLICATION_ID,
+    HELI_PROPERTIES,
+    LIVE_WINDOW_S,
+    PARTIAL_SUFFIX,
+    RESULT_PROPERTIES,
+)
+from heli_service.record.writer import (
+    check_writable,
+    close_stream,
+    final_path,
+    open_stream,
+    send_event,
+    send_properties,
+    send_rows,
+    send_styles,
+)
+from heli_service.run.result import Event
+from heli_service.run.schema import NAMES, EventKind, Status
+from heli_service.service.protocol import EventMessage
+
+#: How often a block of samples is sent [s]: ~150 rows at 1 kHz, one call per entity.
+BLOCK_S = 0.15
+#: How often the file is flushed [s]: a killed monitor loses at most about this much.
+FLUSH_S = 1.0
+#: How long a run's streams stay open after its ``run_stopped`` event [s].
+LINGER_S = 0.3
+
+
+def telemetry_row(values: Mapping[str, float]) -> list[float]:
+    """A loop row (columns of :data:`~heli_service.run.schema.NAMES`) from a decoded sample;
+    the signals the telemetry does not carry (``period_s``) are NaN."""
+    nan = float("nan")
+    return [values.get(name, nan) for name in NAMES]
+
+
+class LiveRun:
+    """One run as a monitor saw it: a file (``path``) and/or a live viewer (``stream_url``)."""
+
+    def __init__(
+        self,
+        run_id: str,
+        *,
+        path: Path | None,
+        stream_url: str | None,
+        window_s: float = LIVE_WINDOW_S,
+    ) -> None:
+        from dashboards import single_run
+
+        self.run_id = run_id
+        self.path = path
+        self.partial = None if path is None else path.with_name(path.name + PARTIAL_SUFFIX)
+        self.streams: list[rr.RecordingStream] = []
+        self.rows: list[list[float]] = []
+        self.info: dict[str, Any] | None = None
+        self.ended: Event | None = None
+        self.ended_at = 0.0  #: when its ``run_stopped`` came (monotonic [s])
+        self._last_flush = time.monotonic()
+        if self.partial is not None:
+            self.file = open_stream(run_id, self.partial, single_run())
+            self.streams.append(self.file)
+        if stream_url is not None:
+            live = rr.RecordingStream(APPLICATION_ID, recording_id=run_id)
+            live.set_sinks(rr.GrpcSink(stream_url), default_blueprint=single_run(window_s=window_s))
+            self.streams.append(live)
+        for rec in self.streams:
+            rec.send_recording_name(run_id)
+            send_styles(rec)
+
+    def properties(self, info: Mapping[str, Any]) -> None:
+        """The run's ``heli`` properties (identity, full config), once."""
+        if self.info is None:
+            self.info = dict(info)
+            for rec in self.streams:
+                send_properties(rec, HELI_PROPERTIES, self.info)
+
+    def send(self) -> None:
+        """The samples gathered since the last block, one ``send_columns`` per entity."""
+        if self.rows:
+            block = np.array(self.rows, dtype=np.float64)
+            self.rows = []
+            for rec in self.streams:
+                send_rows(rec, block)
+        if self.partial is not None and time.monotonic() - self._last_flush >= FLUSH_S:
+            self.file.flush(timeout_sec=5.0)
+            self._last_flush = time.monotonic()
+
+    def event(self, event: Event) -> None:
+        """One line of the events panel (the samples before it are sent first)."""
+        self.send()
+        for rec in self.streams:
+            send_event(rec, event)
+        if event.kind is EventKind.RUN_STOPPED:
+            self.ended = event
+            self.ended_at = time.monotonic()
+
+    def close(self, received: int, expected: int) -> Path | None:
+        """Close the streams; the file gets the outcome the run's ``run_stopped`` told, what
+        the monitor received, and its name (kept ``.partial`` if the end was not seen).
+        Returns the file's path (None without a file)."""
+        self.send()
+        if self.partial is not None:
+            result: dict[str, Any] = {"received": received, "expected": expected}
+            if self.ended is not None:
+                data = self.ended.data
+                result.update(
+                    status=str(data.get("status", "")),
+                    reason=str(data.get("reason") or "-"),
+                    samples=int(data.get("samples", 0)),
+                    deadline_misses=int(data.get("deadline_misses", 0)),
+                )
+            send_properties(self.file, RESULT_PROPERTIES, result)
+        for rec in self.streams:
+            close_stream(rec, timeout_s=10.0)
+        if self.partial is None or self.path is None:
+            return None
+        if self.ended is None:
+            return self.partial
+        target = final_path(self.path, Status(self.ended.data.get("status", Status.STOPPED)))
+        self.partial.replace(target)
+        return target
+
+
+class LiveRecorder:
+    """The monitor's Rerun side: every run it sees becomes a :class:`LiveRun`.
+
+    ``rrd``: the first run is written to this path, each later one beside it as
+    ``<stem>-<run id>.rrd`` (checked writable at once). ``stream_url``: a viewer's gRPC
+    proxy (:func:`~heli_service.record.viewer.live_url`). ``on_file``: told each file closed.
+    """
+
+    def __init__(
+        self,
+        *,
+        rrd: Path | None = None,
+        stream_url: str | None = None,
+        window_s: float = LIVE_WINDOW_S,
+        block_s: float = BLOCK_S,
+        on_file=None,
+    ) -> None:
+        if rrd is not None:
+            check_writable(rrd, "--rrd")
+        self.rrd = rrd
+        self.stream_url = stream_url
+        self.window_s = window_s
+        self.block_s = block_s
+        self.on_file = on_file
+        self.files: list[Path] = []
+        self.run: LiveRun | None = None
+        self._infos: dict[str, dict[str, Any]] = {}
+        self._closed: set[str] = set()
+        self._last_send = time.monotonic()
+        self._received = self._expected = 0
+
+    def _open(self, run_id: str) -> LiveRun | None:
+        """The run ``run_id``'s streams (the previous run closed first); None for a run that
+        already ended here (a late sample)."""
+        if self.run is not None and self.run.run_id == run_id:
+            return self.run
+        if run_id in self._closed:
+            return None
+        self._close_run()
+        path = None
+        if self.rrd is not None:
+            first = not self.files and not self._closed
+            path = self.rrd if first else self.rrd.with_name(f"{self.rrd.stem}-{run_id}.rrd")
+        self.run = LiveRun(run_id, path=path, stream_url=self.stream_url, window_s=self.window_s)
+        if run_id in self._infos:
+            self.run.properties(self._infos.pop(run_id))
+        return self.run
+
+    def on_run_info(self, info: dict[str, Any]) -> None:
+        """A run's identity and config (it may come before or after its first sample)."""
+        run_id = str(info["run_id"])
+        if self.run is not None and self.run.run_id == run_id:
+            self.run.properties(info)
+        elif run_id not in self._closed:
+            self._infos[run_id] = info
+
+    def on_sample(self, values: dict, stats) -> None:
+        """One decoded sample (``values["run_id"]`` names its run); sent in blocks."""
+        run = self._open(str(values.get("run_id", "")))
+        if run is None:
+            return
+        run.rows.append(telemetry_row(values))
+        self._received, self._expected = stats.received, stats.expected
+        self.on_idle(stats)
+
+    def on_idle(self, stats) -> None:
+        """Send the gathered block when it is due; close a run :data:`LINGER_S` after its end
+        (samples may still be on their way when its ``run_stopped`` comes)."""
+        now = time.monotonic()
+        run = self.run
+        if run is None:
+            return
+        if now - self._last_send >= self.block_s:
+            self._last_send = now
+            run.send()
+        if run.ended is not None and now - run.ended_at >= LINGER_S:
+            self._close_run()
+
+    def on_event(self, message: EventMessage) -> None:
+        """A run event into the events panel of its run (a ``run_started`` opens the run)."""
+        if message.run_id in self._closed or not message.run_id:
+            return
+        run = self._open(message.run_id)
+        if run is not None:
+            run.event(message.event)
+
+    def _close_run(self) -> None:
+        run, self.run = self.run, None
+        if run is None:
+            return
+        self._closed.add(run.run_id)
+        path = run.close(self._received, self._expected)
+        if path is not None:
+            self.files.append(path)
+            if self.on_file is not None:
+                self.on_file(path, run.ended is not None)
+
+    def close(self) -> None:
+        """Close the run in progress (its file named if its end was seen)."""
+        self._close_run()
