@@ -677,9 +677,12 @@ def test_cli_monitor_with_the_monitor_role(secure_server):
     assert "Traceback" not in done.stderr
 
 
-def test_monitor_live_view_renders_angles_funnel_and_rate(server):
+def test_monitor_live_view_shows_each_axis_the_loop_timing_and_the_runs_end(server):
+    """The terminal view: one row per axis whose numbers are the service's own recording's at
+    the step it shows, ‖Ŵ‖ / Ξ̂ / Ψ, lateness p50/p99 and misses over the last second, the
+    run's state (how it ended) and samples received against expected."""
     monitor = subprocess.Popen(
-        [heli_exe(), "monitor", "--connect", server.endpoint, "--count", "1500", "--timeout", "10"],
+        [heli_exe(), "monitor", "--connect", server.endpoint, "--runs", "1", "--timeout", "20"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
@@ -688,19 +691,30 @@ def test_monitor_live_view_renders_angles_funnel_and_rate(server):
     try:
         time.sleep(1.0)  # the view subscribes after fetching the schema
         with client(server.endpoint) as s:
-            _, err = ask(s, "start", {"duration_s": 2.0})
+            started, err = ask(s, "start", {"duration_s": 2.0})
             assert err is None
             out, errs = monitor.communicate(timeout=30)
-            wait_idle(s)
+            last = wait_idle(s)["last_run"]
     finally:
         if monitor.poll() is None:
             monitor.kill()
             monitor.wait(5)
     assert monitor.returncode == 0, errs
-    for needle in ("angle [rad]", "funnel ±I [rad]", "inside funnel", "‖Ŵ‖_F", "samples/s"):
-        assert needle in out, needle
-    assert "1500 samples received, 0 gaps" in out
-    assert "heli monitor — rig1: running 2" in out  # the run's state and id, from its events
+    frame = out[out.rindex("heli monitor — ") :]  # the last frame drawn
+    assert f"heli monitor — rig1: completed {started['started']}" in frame
+    step = int(re.search(r"step (\d+)", frame).group(1))
+    run = read_run(last["recording"])
+    row = {name: run.column(name)[step] for name in ("pitch", "pitch_ref", "e_yaw", "u_yaw")}
+    pitch = re.search(r"pitch θ\s*│\s*(\S+)\s*│\s*(\S+)", frame)
+    assert pitch.groups() == (f"{row['pitch']:+.4f}", f"{row['pitch_ref']:+.4f}")
+    yaw = re.search(r"yaw φ\s*│(?:\s*\S+\s*│){2}\s*(\S+)\s*│.*│\s*(\S+)\s*│", frame)
+    assert yaw.groups() == (f"{row['e_yaw']:+.5f}", f"{row['u_yaw']:+.2f}")
+    assert re.search(r"‖Ŵ‖_F \d\.\d{4}\s+Ξ̂ θ/φ \S+/\S+\s+Ψ θ/φ \S+/\S+", frame), frame
+    assert re.search(r"loop \(last 1 s\): lateness p50 \d+ µs, p99 \d+ µs, misses \d+", frame)
+    got = re.search(r"received (\d+) of (\d+) expected \((\d+) gaps, (\d+) missing\)", frame)
+    received, expected, _, missing = map(int, got.groups())
+    assert received + missing == expected and received >= 0.995 * 2000, got.group(0)
+    assert f"{received} samples received of {expected} expected" in out
 
 
 class JsonMonitor:

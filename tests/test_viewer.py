@@ -394,3 +394,71 @@ def test_live_run_streams_to_the_web_viewer_while_writing_the_file(page, tmp_pat
     while not port_is_free(web) and time.monotonic() < freed:
         time.sleep(0.1)
     assert port_is_free(web), "the web viewer outlived heli run"
+
+
+def test_monitor_view_web_shows_a_service_run_in_chromium(page, tmp_path):
+    """``heli monitor --view --web``: a rig's telemetry, in the recording's dashboard, in a
+    browser; the service runs in its own process and the monitor is one of its clients."""
+    import json
+
+    import zenoh
+    from conftest import free_port
+
+    web, grpc = free_ports(2)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    relaxed = Path(__file__).parent / "data" / "relaxed.toml"
+    service = subprocess.Popen(
+        [heli_exe(), "serve", "--listen", endpoint, "--recordings", str(tmp_path / "rec")]
+        + ["--config", str(relaxed)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    monitor = None
+    try:
+        assert service.stdout.readline().startswith("heli serve:"), service.stderr.read()
+        monitor = subprocess.Popen(
+            [heli_exe(), "monitor", "--connect", endpoint, "--json", "--view", "--web"]
+            + ["--view-port", str(web), "--view-grpc-port", str(grpc)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        url = monitor.stdout.readline().strip().removeprefix("web viewer: ")
+        assert url == viewer.viewer_url("127.0.0.1", web, grpc), url + monitor.stderr.read()
+        assert "subscribed" in monitor.stderr.readline()
+        threading.Thread(target=monitor.stdout.read, daemon=True).start()  # the JSON lines
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        with zenoh.open(conf) as session:
+            replies = list(session.get("heli/rig1/cmd/start", payload='{"duration_s": 6}'))
+            assert replies and replies[0].ok is not None, replies
+        opened = time.monotonic()
+        page.goto(url, wait_until="load")
+        blue = red = 0
+        while time.monotonic() - opened < DATA_TIMEOUT_S:
+            png = page.screenshot(timeout=30_000)
+            blue, red = series_pixels(png)
+            if blue >= MIN_PIXELS and red >= MIN_PIXELS:
+                break
+            time.sleep(POLL_S)
+        (tmp_path / "monitor_view.png").write_bytes(png)
+        shutil.copyfile(tmp_path / "monitor_view.png", "/tmp/heli_monitor_view_screenshot.png")
+        assert blue >= MIN_PIXELS and red >= MIN_PIXELS, (blue, red)
+        monitor.send_signal(signal.SIGTERM)
+        assert monitor.wait(timeout=15) == 0, monitor.stderr.read()
+    finally:
+        for proc in (monitor, service):
+            if proc is not None and proc.poll() is None:
+                proc.send_signal(signal.SIGTERM)
+                try:
+                    proc.wait(timeout=10)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait(5)
+    freed = time.monotonic() + 5
+    while not port_is_free(web) and time.monotonic() < freed:
+        time.sleep(0.1)
+    assert port_is_free(web), "the web viewer outlived heli monitor"

@@ -226,6 +226,7 @@ def monitor(
     endpoint = endpoint_of(connect, rig, zenoh_cfg, user, password)
     if web and not view:
         raise ConfigError("--web goes with --view (heli monitor --view --web)")
+    signal.signal(signal.SIGTERM, _interrupt)  # as Ctrl-C: files closed, the viewer stopped
     recorder, server = _live_outputs(view, web, view_port, view_grpc_port, window, rrd)
     try:
         if as_json:
@@ -238,6 +239,8 @@ def monitor(
                 stats = run_monitor(endpoint, count=count, runs=runs, timeout_s=timeout, **hooks)
             except KeyboardInterrupt:
                 return
+        if not out.is_terminal:
+            out.print()  # the last frame ends its line only on a terminal
         out.print(
             f"{stats.received} samples received of {stats.expected} expected, "
             f"{stats.gaps} gaps ({stats.missing} missing)"
@@ -247,6 +250,10 @@ def monitor(
             recorder.close()
         if server is not None:
             server.stop()
+
+
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
 
 
 def _live_outputs(view: bool, web: bool, web_port: int, grpc_port: int, window: float, rrd):
