@@ -23,6 +23,7 @@ from heli_service.cli.common import (
     parse_x0,
     say_error,
     say_note,
+    say_warning,
     stop_on_signals,
 )
 from heli_service.errors import ConfigError
@@ -275,7 +276,12 @@ def _live_outputs(view: bool, web: bool, web_port: int, grpc_port: int, window: 
             viewer.spawn_native_live(grpc_port)
         url = viewer.live_url(grpc_port)
 
-    def told(path: Path, whole: bool) -> None:
+    def told(path: Path, whole: bool, with_config: bool) -> None:
+        if not with_config:
+            say_warning(
+                f"{path} has no run config: heli/<rig>/run/info did not reach this monitor "
+                "(may its access list read it?); heli report cannot read the file"
+            )
         if whole:
             err.print(f"recording: {path}")
         else:

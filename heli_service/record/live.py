@@ -141,7 +141,7 @@ class LiveRun:
             return None
         if self.ended is None:
             return self.partial
-        target = final_path(self.path, Status(self.ended.data.get("status", Status.STOPPED)))
+        target = final_path(self.path, Status(str(self.ended.data.get("status", Status.STOPPED))))
         self.partial.replace(target)
         return target
 
@@ -151,7 +151,8 @@ class LiveRecorder:
 
     ``rrd``: the first run is written to this path, each later one beside it as
     ``<stem>-<run id>.rrd`` (checked writable at once). ``stream_url``: a viewer's gRPC
-    proxy (:func:`~heli_service.record.viewer.live_url`). ``on_file``: told each file closed.
+    proxy (:func:`~heli_service.record.viewer.live_url`). ``on_file(path, whole, with_config)``:
+    told each file closed (whole: the run's end was seen; with_config: its run info came).
     """
 
     def __init__(
@@ -241,7 +242,7 @@ class LiveRecorder:
         if path is not None:
             self.files.append(path)
             if self.on_file is not None:
-                self.on_file(path, run.ended is not None)
+                self.on_file(path, run.ended is not None, run.info is not None)
 
     def close(self) -> None:
         """Close the run in progress (its file named if its end was seen)."""
