@@ -19,12 +19,15 @@ from heli_service.cli.common import (
     JsonOpt,
     PlantOpt,
     PortOpt,
+    PpcOpt,
     RateOpt,
     RealtimeOpt,
     SeedOpt,
     SetOpt,
+    VariantOpt,
     X0Opt,
     YesOpt,
+    chosen_variant,
     confirm_hardware,
     err,
     experiment_config,
@@ -32,13 +35,14 @@ from heli_service.cli.common import (
     out,
     say_error,
     say_note,
+    say_warning,
     stop_on_signals,
 )
 from heli_service.errors import ConfigError
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
 from heli_service.run.loop import RunControl, run_experiment
 from heli_service.run.result import RunResult, new_run_info
-from heli_service.run.schema import EventKind, Status
+from heli_service.run.schema import EventKind, PlantKind, Status
 
 
 def _install_signal_handlers(control: RunControl) -> None:
@@ -59,9 +63,25 @@ def execute(
     show_progress: bool,
     recording: bool = True,
     stream_urls: tuple[str, ...] = (),
+    config_file: Path | None = None,
 ) -> RunResult:
-    """Run one experiment, recorded as configured (unless ``recording`` is False)."""
+    """Run one experiment, recorded as configured (unless ``recording`` is False).
+
+    A quanser run whose rig and config (``config_file``) have no passed ``heli rig check``
+    says so in one loud line and in its events.
+    """
     from heli_service.record.writer import Recorder
+
+    warnings: list[tuple[EventKind, str]] = []
+    if cfg.plant.kind is PlantKind.QUANSER:
+        from drivers.quanser import require_gains
+        from heli_service.run.rig_check import check_path, unchecked_reason
+
+        require_gains(cfg.plant.quanser.build())  # refused before anything is said about it
+        unchecked = unchecked_reason(cfg, check_path(config_file))
+        if unchecked is not None:
+            say_warning(unchecked)
+            warnings.append((EventKind.RIG_CHECK, unchecked))
 
     info = new_run_info(cfg, cfg.plant.kind)
     taps = []
@@ -96,14 +116,19 @@ def execute(
             progress.update(task, completed=done, total=total)
 
         return run_experiment(
-            cfg, taps=taps, control=control, progress=report, info=info, notice=say_note
+            cfg,
+            taps=taps,
+            control=control,
+            progress=report,
+            info=info,
+            notice=say_note,
+            warnings=warnings,
         )
 
 
 def run(
-    ppc: Annotated[
-        bool, typer.Option("--ppc/--no-ppc", help="With global PPC (default) or the ablation.")
-    ] = True,
+    variant: VariantOpt = None,
+    ppc: PpcOpt = None,
     duration: DurationOpt = None,
     rate: RateOpt = None,
     config_file: ConfigOpt = None,
@@ -135,7 +160,10 @@ def run(
     ] = DEFAULT_GRPC_PORT,
 ) -> None:
     """Run one experiment (the paper's scenario in simulation by default) and print its metrics."""
-    extra: dict[str, Any] = {"run.global_ppc": ppc}
+    extra: dict[str, Any] = {}
+    law = chosen_variant(variant, ppc)
+    if law is not None:
+        extra["run.variant"] = str(law)
     if no_record:
         extra["recording.enabled"] = False
     cfg = experiment_config(
@@ -158,7 +186,13 @@ def run(
     if view:
         live, sinks = _start_live_view(web, view_port, view_grpc_port)
     try:
-        result = execute(cfg, record=record, show_progress=not as_json, stream_urls=sinks)
+        result = execute(
+            cfg,
+            record=record,
+            show_progress=not as_json,
+            stream_urls=sinks,
+            config_file=config_file,
+        )
         print_result(result, as_json)
         if live is not None:
             _serve_until_interrupted(live)
@@ -172,6 +206,11 @@ def print_result(result: RunResult, as_json: bool) -> None:
     """The end of a run: its metrics table and figures, or the result as JSON."""
     if as_json:
         out.print_json(json.dumps(result.to_json()))
+        return
+    if result.status is Status.INFEASIBLE:  # no sample: a table of metrics would say nothing
+        out.print(f"run {result.info.run_id} — {result.status}: no voltage applied")
+        if result.recording_path:
+            out.print(f"recording: {result.recording_path}")
         return
     title = f"run {result.info.run_id} — {result.status}; outcome {result.outcome}"
     out.print(metrics_table(result.metrics, title))
@@ -225,5 +264,8 @@ def finish(result: RunResult) -> None:
         return
     if result.status is Status.INTERRUPTED:
         raise typer.Exit(EXIT_INTERRUPTED)
+    if result.status is Status.INFEASIBLE:  # the reason says why, naming the key
+        say_error(result.reason)
+        raise typer.Exit(EXIT_RUN_FAILED)
     say_error(f"run ended: {result.status}: {result.reason}")
     raise typer.Exit(EXIT_RUN_FAILED)

@@ -190,8 +190,8 @@ def axis_metrics(
     settling_band_rad:
         The band of ``settling_time_s`` [rad].
     law_uses_psi:
-        The law works on Ψ (global PPC); False for the ablation, whose closest approach to
-        the funnel is max |e|/I.
+        The law works on Ψ (global PPC; conventional PPC records e/ρ there); False for the
+        ablation, whose closest approach to the funnel is max |e|/I.
     """
     t = np.asarray(time_s, dtype=float)
     e = np.asarray(error, dtype=float)

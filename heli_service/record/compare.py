@@ -1,4 +1,5 @@
-"""Comparing runs: with vs without global PPC, re-run on identical conditions or read back.
+"""Comparing runs: the variants (global PPC, its ablation, conventional PPC) re-run on identical
+conditions, or runs read back.
 
 A comparison is a list of :class:`~heli_service.record.readback.RecordedRun` (label, samples,
 events, recording properties, typed config, metrics), made either from fresh
@@ -26,7 +27,7 @@ from pathlib import Path
 from typing import Any, TypeGuard
 
 from heli_service.config import Config
-from heli_service.core.metrics import METRIC_UNITS
+from heli_service.core.metrics import METRIC_UNITS, Outcome
 from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.record.contract import (
@@ -50,6 +51,7 @@ from heli_service.record.writer import (
     send_styles,
 )
 from heli_service.run.result import RunResult, json_safe
+from heli_service.run.schema import Variant
 
 LABEL_PATTERN = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_-]*$")
 
@@ -195,8 +197,11 @@ def comparison_path(folder: Path) -> Path:
 
 
 def figure_title(runs: Sequence[RecordedRun]) -> str:
-    """``ppc vs no_ppc — x0 = (…), 20 s at 1000 Hz``: each condition stated when the runs
-    agree on it, else said to differ (never the first run's taken for all)."""
+    """``ppc vs no_ppc — x0 = […], 20 s at 1000 Hz; sine reference; plant = model``: each
+    condition stated when the runs agree on it, else said to differ (never the first run's
+    taken for all). The plant is said against the controller's model: each parameter of the
+    simulated plant (``plant.params`` × ``plant.scale``) off ``controller.model``, in %, and
+    every ``plant.realism`` key off its default; a rig is named as such."""
     labels = " vs ".join(run.label for run in runs)
 
     def agreed(values: list, said) -> str | None:
@@ -214,7 +219,38 @@ def figure_title(runs: Sequence[RecordedRun]) -> str:
             else ["durations and rates differ"]
         )
     )
-    return f"{labels} — {x0 or 'x0 differs'}, {timing}"
+    reference = agreed([run.config.reference.kind for run in runs], lambda v: f"{v} reference")
+    plant = agreed([plant_said(run.config) for run in runs], str)
+    return (
+        f"{labels} — {x0 or 'x0 differs'}, {timing}; {reference or 'references differ'}; "
+        f"{plant or 'plants differ'}"
+    )
+
+
+def plant_said(cfg: Config) -> str:
+    """``plant = model``, ``plant vs model: m +15 %, Kpp -15 %; realism: quantize`` or
+    ``plant: the rig (serial)``: how the plant differs from what the controller assumes."""
+    if cfg.plant.kind.hardware:
+        return f"plant: the rig ({cfg.plant.kind})"
+    true = cfg.plant.true_params()
+    off = []
+    for name, assumed in cfg.controller.model.model_dump().items():
+        actual = getattr(true, name)
+        if math.isclose(actual, assumed, rel_tol=1e-9, abs_tol=1e-15):
+            continue
+        off.append(
+            f"{name} {100.0 * (actual / assumed - 1.0):+.3g} %"
+            if assumed
+            else f"{name} {assumed:g} → {actual:g}"
+        )
+    default = type(cfg.plant.realism)()
+    realism = [
+        key if value is True else f"{key} = {_said(value)}"
+        for key, value in cfg.plant.realism.model_dump(mode="json").items()
+        if value != default.model_dump(mode="json")[key]
+    ]
+    said = f"plant vs model: {', '.join(off)}" if off else "plant = model"
+    return f"{said}; realism: {', '.join(realism)}" if realism else said
 
 
 #: The conditions a comparison is meant to hold equal (config keys or sections, dotted): runs
@@ -285,10 +321,12 @@ class ComparisonWriter:
     def write(self, runs: Sequence[RecordedRun]) -> Path:
         """Write ``runs`` (in order: the first one's colours are the contract's defaults)."""
         from dashboards import comparison
+        from heli_service.record.figure import legend_corners, panel_ranges
 
         partial = self.path.with_name(self.path.name + PARTIAL_SUFFIX)
         labels = [run.label for run in runs]
-        rec = open_stream(f"compare-{self.path.stem}", partial, comparison(labels))
+        dashboard = comparison(labels, panel_ranges(runs), legend_corners(runs))
+        rec = open_stream(f"compare-{self.path.stem}", partial, dashboard)
         try:
             rec.send_recording_name(f"compare: {' vs '.join(labels)}")
             send_properties(rec, COMPARISON_PROPERTIES, {COMPARISON_LABELS: json.dumps(labels)})
@@ -311,7 +349,9 @@ def _send_run(rec, run: RecordedRun, index: int) -> None:
         send_event(rec, event, root)
 
 
-def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
+def metrics_document(
+    runs: Sequence[RecordedRun], infeasible: Mapping[str, str] | None = None
+) -> dict[str, Any]:
     """The comparison in numbers (JSON-safe: ∞ and NaN become null).
 
     ``runs``: each run's metrics (``{label: {"pitch": {...}, "yaw": {...}, …}}``, passed
@@ -321,7 +361,8 @@ def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
     ``differences``: its counts (integer metrics, and ``deadline_misses``) minus the first
     run's; ``deadline_misses``: each run's (null: not recorded); ``config_diff``:
     :func:`config_diff`; ``conditions_differ``: the keys of it that
-    are :data:`CONDITIONS`.
+    are :data:`CONDITIONS`; ``infeasible`` (only when given): label → reason of the variants
+    that could not start (not among ``runs``).
     """
     first = runs[0]
     ratios: dict[str, dict[str, dict[str, float | None]]] = {}
@@ -344,10 +385,13 @@ def metrics_document(runs: Sequence[RecordedRun]) -> dict[str, Any]:
             int(b) - int(a) if is_count(a) and is_count(b) else None
         )
     diff = config_diff(runs)
+    extra = {"infeasible": dict(infeasible)} if infeasible else {}
     return json_safe(
         {
+            **extra,
             "runs": {run.label: run.metrics for run in runs},
-            "outcome": {run.label: str(run.outcome) for run in runs},
+            "outcome": {run.label: str(run.outcome) for run in runs}
+            | {label: str(Outcome.INFEASIBLE) for label in infeasible or {}},
             "units": METRIC_UNITS,
             "ratios_to": first.label,
             "ratios": ratios,
@@ -404,9 +448,9 @@ def ratio(value: Any, reference: Any) -> float | None:
     return None if math.isnan(quotient) else quotient
 
 
-def same_conditions(cfg: Config) -> list[Config]:
-    """The two variants of ``cfg``: identical but for ``run.global_ppc``."""
+def same_conditions(cfg: Config, variants: Sequence[Variant] = tuple(Variant)) -> list[Config]:
+    """``cfg`` once per variant (default all three): identical but for ``run.variant``."""
     return [
-        cfg.model_copy(update={"run": cfg.run.model_copy(update={"global_ppc": g})})
-        for g in (True, False)
+        cfg.model_copy(update={"run": cfg.run.model_copy(update={"variant": variant})})
+        for variant in variants
     ]
