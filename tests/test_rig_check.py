@@ -194,3 +194,15 @@ def test_a_quanser_run_without_gains_is_refused_in_one_line(tmp_path, cli_env):
     assert_one_line_error(
         done, "pitch_amplifier_gain", "yaw_amplifier_gain", "VoltPAQ-X2", "pitch 5", "yaw 3"
     )
+
+
+def test_start_warnings_name_an_unchecked_quanser_rig_only(tmp_path):
+    """The one rule `heli run` and `heli serve` share: a quanser config with no passed check
+    beside it warns (once); a sim config never does."""
+    from heli_service.run.rig_check import start_warnings
+    from heli_service.run.schema import EventKind
+
+    quanser = config.load(overrides={"plant.kind": "quanser", **GAINS})
+    (warning,) = start_warnings(quanser, tmp_path / "rig.toml")
+    assert warning[0] is EventKind.RIG_CHECK and warning[1].startswith("NO PASSED RIG CHECK")
+    assert start_warnings(config.load(), tmp_path / "rig.toml") == []

@@ -579,3 +579,15 @@ def test_status_does_not_keep_loop_statistics_of_no_samples(tmp_path):
         assert rig.manager.status().run.loop["lateness_p99_s"] == 1e-5  # within 0.25 s
     finally:
         rig.close()
+
+
+def test_a_service_run_says_its_start_warnings_in_its_log_and_events(tmp_path):
+    """What a run must say as it starts (a quanser rig with no passed rig check) reaches the
+    service's log and the run's events, as it does for `heli run`."""
+    line = "NO PASSED RIG CHECK for this rig and config (test)"
+    rig = Rig(tmp_path, start_warnings=lambda cfg: [(EventKind.RIG_CHECK, line)])
+    run_id, last = rig.run_to_end(duration_s=0.2)
+    assert last is not None and last.status is Status.COMPLETED
+    assert f"run {run_id}: warning: {line}" in rig.lines
+    told = [e for e in rig.taps[0].events if e.kind is EventKind.RIG_CHECK]
+    assert [e.message for e in told] == [line]

@@ -75,13 +75,12 @@ def execute(
     warnings: list[tuple[EventKind, str]] = []
     if cfg.plant.kind is PlantKind.QUANSER:
         from drivers.quanser import require_gains
-        from heli_service.run.rig_check import check_path, unchecked_reason
+        from heli_service.run.rig_check import start_warnings
 
         require_gains(cfg.plant.quanser.build())  # refused before anything is said about it
-        unchecked = unchecked_reason(cfg, check_path(config_file))
-        if unchecked is not None:
-            say_warning(unchecked)
-            warnings.append((EventKind.RIG_CHECK, unchecked))
+        warnings = start_warnings(cfg, config_file)
+        for _, line in warnings:
+            say_warning(line)
 
     info = new_run_info(cfg, cfg.plant.kind)
     taps = []

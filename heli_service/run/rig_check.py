@@ -33,6 +33,7 @@ from typing import Any, Protocol
 from drivers.base import Measurement
 from heli_service.config import Config
 from heli_service.errors import DriverError
+from heli_service.run.schema import EventKind, PlantKind
 
 CHECK_SUFFIX = ".rig-check.json"
 DEFAULT_CHECK_FILE = Path("rig-check.json")  #: where the check of a config-less run lives
@@ -84,6 +85,16 @@ def unchecked_reason(cfg: Config, path: Path) -> str | None:
         f"NO PASSED RIG CHECK for this rig and config ({why}): signs, gains and rest angle are"
         " unconfirmed; run `heli rig check` with this config first"
     )
+
+
+def start_warnings(cfg: Config, config_file: Path | None) -> list[tuple[EventKind, str]]:
+    """What a run of ``cfg`` (loaded from ``config_file``) must say as it starts, as events:
+    a quanser rig without a passed check of this rig and config (``heli run`` and the service
+    alike)."""
+    if cfg.plant.kind is not PlantKind.QUANSER:
+        return []
+    unchecked = unchecked_reason(cfg, check_path(config_file))
+    return [] if unchecked is None else [(EventKind.RIG_CHECK, unchecked)]
 
 
 # --- the check ----------------------------------------------------------------------------------

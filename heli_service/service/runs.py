@@ -25,7 +25,7 @@ from heli_service.run.plant import open_plant
 from heli_service.run.realtime import bound_heap, trim_heap
 from heli_service.run.result import Event, RunInfo, new_run_info, run_stopped
 from heli_service.run.safety import check_reference, check_start, tighten_only
-from heli_service.run.schema import Status
+from heli_service.run.schema import EventKind, Status
 from heli_service.service.protocol import (
     STOP_ANSWER_S,
     LastRun,
@@ -167,6 +167,7 @@ class RunManager:
         loop_stats: Callable[[], Mapping[str, float | int]] = dict,
         publish: Callable[[str, Event], None] = _ignore,
         log: Callable[[str], None] = _ignore,
+        start_warnings: Callable[[Config], Sequence[tuple[EventKind, str]]] = lambda cfg: (),
     ) -> None:
         self.rig = rig
         self.recordings = recordings
@@ -177,6 +178,8 @@ class RunManager:
         self._loop_stats = loop_stats  #: the telemetry's lateness and put cost of the run
         self._publish = publish  #: an event no tap could tell (a run that raised)
         self._log = log  #: one line per run transition
+        #: what a run must say as it starts (a quanser rig without a passed rig check)
+        self._start_warnings = start_warnings
         self._lock = threading.Lock()
         self._state = RigState()
         self._threads: list[threading.Thread] = []
@@ -274,6 +277,9 @@ class RunManager:
             + (f", attached to {run.operator}" if run.operator is not None else "")
         )
         began = time.monotonic()
+        warnings = self._start_warnings(cfg)
+        for _, line in warnings:
+            self._log(f"run {info.run_id}: warning: {line}")
         try:
             result = run_experiment(
                 cfg,
@@ -282,6 +288,7 @@ class RunManager:
                 control=run.control,
                 info=info,
                 notice=lambda line: self._log(f"run {info.run_id}: {line}"),
+                warnings=warnings,
             )
             last = LastRun.of(result.summary(), self._loop_stats())
             del result  # its sample table (23 MB for 120 s): only the summary is kept

@@ -23,6 +23,7 @@ from heli_service.config import Config, ServiceConfig
 from heli_service.errors import HeliError
 from heli_service.record.writer import Recorder, check_writable
 from heli_service.run.loop import RunControl, Tap
+from heli_service.run.rig_check import start_warnings
 from heli_service.service.protocol import (
     Op,
     ReferenceRequest,
@@ -171,6 +172,7 @@ class Service:
             self.rig,
             recordings=self.recordings,
             load_config=lambda overrides: config_mod.load(config_file, overrides),
+            start_warnings=lambda cfg: start_warnings(cfg, config_file),
             taps=recorder_and_telemetry(telemetry),
             watch_operator=operator_watch(session, self.rig),
             loop_stats=telemetry.loop_stats,
