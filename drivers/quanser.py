@@ -72,6 +72,7 @@ the task buffer holds.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from types import ModuleType
 from typing import Any
@@ -423,12 +424,10 @@ class QuanserHILDriver:
                 message += f"; then {errors[0]}"
             raise DriverError(message) from None
 
-    def _disarm(self) -> list[str]:
-        """Undo :meth:`start`: enable outputs low, task stopped, watchdog stopped and cleared,
-        0 V. Every step is tried whatever failed before; returns the failures."""
-        board, hil = self._board, self._hil
-        errors: list[str] = []
-        gone = self._board_gone()
+    def _attempter(self, errors: list[str], gone: bool) -> Callable[..., None]:
+        """``attempt(what, fn, *args)``: call ``fn``, and note its HILError in ``errors`` as
+        one line (unless the board is ``gone``: then every call fails for that one reason)."""
+        hil = self._hil
 
         def attempt(what: str, fn: Any, *args: Any) -> None:
             try:
@@ -436,6 +435,17 @@ class QuanserHILDriver:
             except hil.HILError as exc:
                 if not gone:
                     errors.append(f"{self._name}: {what} failed: {self._message(exc)}")
+
+        return attempt
+
+    def _disarm(self) -> list[str]:
+        """Undo :meth:`start`: enable outputs low, task stopped, watchdog stopped and cleared,
+        0 V. Every step is tried whatever failed before; returns the failures."""
+        board = self._board
+        errors: list[str] = []
+        gone = self._board_gone()
+
+        attempt = self._attempter(errors, gone)
 
         self._enabled = self._enabled and not gone
         if self._enabled and not self._expired():  # expired: the card tristated them
@@ -582,18 +592,13 @@ class QuanserHILDriver:
             raise DriverError(errors[0])
 
     def _release(self) -> list[str]:
-        board, hil = self._board, self._hil
+        board = self._board
         if board is None:
             return []
         errors = self._disarm()
         gone = self._board_gone()
 
-        def attempt(what: str, fn: Any, *args: Any) -> None:
-            try:
-                fn(*args)
-            except hil.HILError as exc:
-                if not gone:
-                    errors.append(f"{self._name}: {what} failed: {self._message(exc)}")
+        attempt = self._attempter(errors, gone)
 
         if self._task is not None:
             attempt("deleting the encoder task", board.task_delete, self._task)

@@ -153,6 +153,13 @@ SetOpt = Annotated[
 
 
 JsonOpt = Annotated[bool, typer.Option("--json", help="Print the result as JSON.")]
+#: a live view's options (``heli run --view``, ``heli monitor --view``); the ports default to
+#: record.viewer's DEFAULT_WEB_PORT / DEFAULT_GRPC_PORT
+LiveWebOpt = Annotated[
+    bool, typer.Option("--web", help="With --view: serve the web viewer on 127.0.0.1.")
+]
+LiveWebPortOpt = Annotated[int, typer.Option(help="With --view --web: HTTP port.")]
+LiveGrpcPortOpt = Annotated[int, typer.Option(help="With --view: the viewer's gRPC port.")]
 
 
 VariantOpt = Annotated[

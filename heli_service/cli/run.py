@@ -17,6 +17,9 @@ from heli_service.cli.common import (
     ConfigOpt,
     DurationOpt,
     JsonOpt,
+    LiveGrpcPortOpt,
+    LiveWebOpt,
+    LiveWebPortOpt,
     PlantOpt,
     PortOpt,
     PpcOpt,
@@ -148,15 +151,9 @@ def run(
     view: Annotated[
         bool, typer.Option("--view", help="Stream live to a viewer while writing the file.")
     ] = False,
-    web: Annotated[
-        bool, typer.Option("--web", help="With --view: serve the web viewer on 127.0.0.1.")
-    ] = False,
-    view_port: Annotated[
-        int, typer.Option(help="With --view --web: HTTP port.")
-    ] = DEFAULT_WEB_PORT,
-    view_grpc_port: Annotated[
-        int, typer.Option(help="With --view: the viewer's gRPC port.")
-    ] = DEFAULT_GRPC_PORT,
+    web: LiveWebOpt = False,
+    view_port: LiveWebPortOpt = DEFAULT_WEB_PORT,
+    view_grpc_port: LiveGrpcPortOpt = DEFAULT_GRPC_PORT,
 ) -> None:
     """Run one experiment (the paper's scenario in simulation by default) and print its metrics."""
     extra: dict[str, Any] = {}

@@ -17,6 +17,9 @@ from heli_service.cli.common import (
     EXIT_RUN_FAILED,
     ConfigOpt,
     DurationOpt,
+    LiveGrpcPortOpt,
+    LiveWebOpt,
+    LiveWebPortOpt,
     X0Opt,
     err,
     out,
@@ -194,15 +197,9 @@ def monitor(
     view: Annotated[
         bool, typer.Option("--view", help="Live Rerun dashboard of the rig (native viewer).")
     ] = False,
-    web: Annotated[
-        bool, typer.Option("--web", help="With --view: serve the web viewer on 127.0.0.1.")
-    ] = False,
-    view_port: Annotated[
-        int, typer.Option(help="With --view --web: HTTP port.")
-    ] = DEFAULT_WEB_PORT,
-    view_grpc_port: Annotated[
-        int, typer.Option(help="With --view: the viewer's gRPC port.")
-    ] = DEFAULT_GRPC_PORT,
+    web: LiveWebOpt = False,
+    view_port: LiveWebPortOpt = DEFAULT_WEB_PORT,
+    view_grpc_port: LiveGrpcPortOpt = DEFAULT_GRPC_PORT,
     window: Annotated[
         float, typer.Option(help="With --view: the panels' rolling time window [s].", min=0.1)
     ] = LIVE_WINDOW_S,
