@@ -14,6 +14,7 @@ device). Everything the device does to its outputs is logged, one line per event
 
 from __future__ import annotations
 
+import math
 import os
 import random
 import select
@@ -51,7 +52,8 @@ TICK_S = 1e-3  #: plant and watchdog tick [s]
 
 @dataclass(frozen=True, slots=True)
 class Faults:
-    """What to break, and when (times in s since the emulator started)."""
+    """What to break, and when: times in s since a host configured the device (its run began),
+    so a host that is slow to start (a loaded machine) still meets the fault mid-run."""
 
     corrupt: float = 0.0  #: fraction of frames, each way, with one bit flipped
     drop: float = 0.0  #: fraction of answers never sent
@@ -92,6 +94,7 @@ class DeviceEmulator:
         self._last_log = -1.0
         self._last_command = 0.0
         self._start = 0.0
+        self._configured_at: float | None = None  #: when a host first configured it [s]
         self.master = -1  #: the pty's master side once open()
         self._slave = -1
         self.path = ""
@@ -133,7 +136,7 @@ class DeviceEmulator:
         faults = self.faults
         while True:
             now = tick * TICK_S
-            if faults.vanish_at is not None and now >= faults.vanish_at:
+            if faults.vanish_at is not None and self._since_configured(now) >= faults.vanish_at:
                 self.log(now, "vanish: closing the device (fault injection)")
                 os.close(self.master)
                 os.close(self._slave)
@@ -175,11 +178,16 @@ class DeviceEmulator:
     def _frozen(self, now: float) -> bool:
         return self._thaw_at(now) is not None
 
+    def _since_configured(self, now: float) -> float:
+        """Fault time at device time ``now``: s since the first CONFIGURE (−∞ before it)."""
+        return -math.inf if self._configured_at is None else now - self._configured_at
+
     def _thaw_at(self, now: float) -> float | None:
-        """When a freeze in force at ``now`` ends [s since start]; None when not frozen."""
+        """When a freeze in force at ``now`` ends [device s since start]; None when not frozen."""
         f = self.faults
-        if f.freeze_at is not None and f.freeze_at <= now < f.freeze_at + f.freeze_for:
-            return f.freeze_at + f.freeze_for
+        at = self._since_configured(now)
+        if f.freeze_at is not None and f.freeze_at <= at < f.freeze_at + f.freeze_for:
+            return now + (f.freeze_at + f.freeze_for - at)
         return None
 
     # -- device behaviour -------------------------------------------------------------------
@@ -222,6 +230,8 @@ class DeviceEmulator:
             self.watchdog_s = msg.watchdog_ms * 1e-3
             self.estopped = self.watchdog_tripped = False
             self._last_command = now
+            if self._configured_at is None:
+                self._configured_at = now
             self.log(now, f"configured: {msg.rate_hz} Hz, watchdog {msg.watchdog_ms} ms")
             self._answer(now, ConfigureAck(msg.seq, msg.rate_hz, msg.watchdog_ms))
         elif isinstance(msg, SetVoltages):

@@ -130,7 +130,8 @@ def test_freeze_trips_the_host_and_the_device_watchdog_zeroes_outputs(emulator, 
     assert done.returncode == 1
     assert target.name == "serial.tripped.rrd"
     run = read_run(target)
-    assert run.result["status"] == "tripped" and 500 < len(run.samples) < 5000
+    # frozen 3.5 s after the host configured it: ~3500 samples before the stale data trips
+    assert run.result["status"] == "tripped" and 2500 < len(run.samples) < 3700
     log = device.stop()
     watchdog = re.findall(
         r"applied v_pitch=\s*\+0\.000 V v_yaw=\s*\+0\.000 V \(watchdog: no valid command for (\d+) ms\)",
@@ -146,7 +147,9 @@ def test_device_vanishing_mid_run(emulator, tmp_path, cli_env):
     assert done.returncode == 1
     assert target.name == "serial.fault.rrd"
     run = read_run(target)  # readable up to the fault
-    assert run.result["status"] == "fault" and 300 < len(run.samples) < 3000
+    # the device vanishes 3 s after the host configured it: ~3000 samples, fewer if the host
+    # missed deadlines, a few more while it retries
+    assert run.result["status"] == "fault" and 2000 < len(run.samples) < 3200
     for name in ("pitch", "yaw", "v_pitch", "v_yaw", "u_pitch", "u_yaw", "weight_norm"):
         assert np.isfinite(run.column(name)).all(), name
 

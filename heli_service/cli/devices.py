@@ -27,11 +27,13 @@ def emulator(
         float, typer.Option(help="Extra delay of every answer [ms].", min=0)
     ] = 0.0,
     freeze_at: Annotated[
-        float | None, typer.Option(help="Stop answering at this time [s].", min=0)
+        float | None,
+        typer.Option(help="Stop answering at this time [s after the host configured it].", min=0),
     ] = None,
     freeze_for: Annotated[float, typer.Option(help="... for this long [s].", min=0)] = 0.05,
     vanish_at: Annotated[
-        float | None, typer.Option(help="Close the device at this time [s].", min=0)
+        float | None,
+        typer.Option(help="Close the device at this time [s after the host configured it].", min=0),
     ] = None,
     duration: Annotated[float | None, typer.Option(help="Exit after this long [s].", min=0)] = None,
     seed: SeedOpt = None,
