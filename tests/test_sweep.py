@@ -207,6 +207,12 @@ def test_a_dask_cluster_on_loopback_gives_the_same_table_as_local_workers(small,
             "--variants", "ppc,classic_ppc", "--worst", "0", "--chunk", "2",
             "--scheduler", cluster.scheduler_address,
         )  # fmt: skip
+    from rerun.chunk import RrdReader
+
+    recording = RrdReader(str(tmp_path / "dask" / "sweep.rrd")).stream()
+    assert "/sweep/robustness" in {
+        str(c.entity_path) for c in recording
+    }  # --worst 0: the map alone
     dask_table = _table(tmp_path / "dask" / "results.parquet")
     assert dask_table.schema.equals(_table(out / "results.parquet").schema)
     assert _cells(tmp_path / "dask" / "results.parquet") == _cells(out / "results.parquet")

@@ -17,6 +17,9 @@ from heli_service.cli.common import (
     ConfigOpt,
     DurationOpt,
     JsonOpt,
+    LiveGrpcPortOpt,
+    LiveWebOpt,
+    LiveWebPortOpt,
     PlantOpt,
     PortOpt,
     PpcOpt,
@@ -75,13 +78,12 @@ def execute(
     warnings: list[tuple[EventKind, str]] = []
     if cfg.plant.kind is PlantKind.QUANSER:
         from drivers.quanser import require_gains
-        from heli_service.run.rig_check import check_path, unchecked_reason
+        from heli_service.run.rig_check import start_warnings
 
         require_gains(cfg.plant.quanser.build())  # refused before anything is said about it
-        unchecked = unchecked_reason(cfg, check_path(config_file))
-        if unchecked is not None:
-            say_warning(unchecked)
-            warnings.append((EventKind.RIG_CHECK, unchecked))
+        warnings = start_warnings(cfg, config_file)
+        for _, line in warnings:
+            say_warning(line)
 
     info = new_run_info(cfg, cfg.plant.kind)
     taps = []
@@ -149,15 +151,9 @@ def run(
     view: Annotated[
         bool, typer.Option("--view", help="Stream live to a viewer while writing the file.")
     ] = False,
-    web: Annotated[
-        bool, typer.Option("--web", help="With --view: serve the web viewer on 127.0.0.1.")
-    ] = False,
-    view_port: Annotated[
-        int, typer.Option(help="With --view --web: HTTP port.")
-    ] = DEFAULT_WEB_PORT,
-    view_grpc_port: Annotated[
-        int, typer.Option(help="With --view: the viewer's gRPC port.")
-    ] = DEFAULT_GRPC_PORT,
+    web: LiveWebOpt = False,
+    view_port: LiveWebPortOpt = DEFAULT_WEB_PORT,
+    view_grpc_port: LiveGrpcPortOpt = DEFAULT_GRPC_PORT,
 ) -> None:
     """Run one experiment (the paper's scenario in simulation by default) and print its metrics."""
     extra: dict[str, Any] = {}

@@ -109,12 +109,26 @@ def write_map(
 
 def write_recording(path: Path, map_png: Path, runs: Sequence) -> Path:
     """``sweep.rrd``: ``runs`` (:class:`~heli_service.record.readback.RecordedRun`) as a
-    comparison recording, with the robustness map at :data:`MAP_ENTITY`."""
+    comparison recording, with the robustness map at :data:`MAP_ENTITY` (no runs: the map
+    alone, e.g. ``--worst 0``)."""
     import rerun as rr
 
     from heli_service.record.compare import ComparisonWriter
+    from heli_service.record.contract import PARTIAL_SUFFIX
+    from heli_service.record.writer import check_writable, close_stream, open_stream
 
     def add_map(rec: rr.RecordingStream) -> None:
         rec.log(MAP_ENTITY, rr.EncodedImage(path=map_png), static=True)
 
-    return ComparisonWriter(path).write(runs, extra=add_map)
+    if runs:
+        return ComparisonWriter(path).write(runs, extra=add_map)
+    check_writable(path)
+    partial = path.with_name(path.name + PARTIAL_SUFFIX)
+    rec = open_stream(f"sweep-{path.parent.name}", partial)
+    try:
+        rec.send_recording_name(f"sweep: {path.parent.name}")
+        add_map(rec)
+    finally:
+        close_stream(rec)
+    partial.replace(path)
+    return path

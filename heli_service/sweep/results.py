@@ -89,9 +89,13 @@ def summary(
 
 
 def worst(rows: Sequence[dict[str, Any]], variant: str, count: int) -> list[dict[str, Any]]:
-    """The ``count`` worst runs of ``variant`` that started: lost before degraded before
-    tracked, then by settled max |e| (largest first), then by scenario number."""
-    started = [r for r in rows if r["variant"] == variant and r["outcome"] != Outcome.INFEASIBLE]
+    """The ``count`` worst runs of ``variant`` that started and took samples: lost before
+    degraded before tracked, then by settled max |e| (largest first), then by scenario number."""
+    started = [
+        r
+        for r in rows
+        if r["variant"] == variant and r["outcome"] != Outcome.INFEASIBLE and r["samples"] > 0
+    ]
     started.sort(
         key=lambda r: (OUTCOME_RANK[Outcome(r["outcome"])], -settled_max_abs_e(r), r["scenario"])
     )
