@@ -25,7 +25,7 @@ from drivers.calibration import (
     VelocityFilter,
     rest_on_pitch_stop,
 )
-from heli_service.core.model import HeliParams, rk4_step
+from heli_service.core.model import HeliParams
 from heli_service.errors import ConfigError
 
 #: where the rates come from: the model's own ("true") or a filtered derivative of the angle
@@ -67,7 +67,11 @@ class SimPlant:
         substeps: int = 1,
         seed: int = 0,
     ) -> None:
+        from heli_service.core import kernel  # numba: only once a plant is simulated
+
         self.params = params
+        self._model = kernel.model_array(params)
+        self._rk4 = kernel.rk4_step
         self.realism = realism or Realism()
         if self.realism.mechanical_stop and x0[0] < PITCH_REST_RAD:
             raise ConfigError(
@@ -132,7 +136,7 @@ class SimPlant:
                 v_p, v_y = self._motor
             else:
                 v_p, v_y = acting
-            state = rk4_step(self.params, state, v_p, v_y, h)
+            state = self._rk4(self._model, *state, v_p, v_y, h)
             if self.realism.mechanical_stop:
                 pitch, pitch_rate = rest_on_pitch_stop(state[0], state[2])
                 state = (pitch, state[1], pitch_rate, state[3])

@@ -9,7 +9,7 @@ import pytest
 from conftest import MISMATCH_TOML
 
 from heli_service import config
-from heli_service.core import ppc
+from heli_service.core import kernel, ppc
 from heli_service.core.controller import AdaptiveController, ControllerParams, secant_slope
 from heli_service.core.reference import Sine
 from heli_service.errors import ConfigError
@@ -99,20 +99,15 @@ def test_mismatched_plant_far_from_reference_recovers(yaw0):
 def test_literal_seed_loses_the_helicopter_where_the_guard_does_not(monkeypatch):
     """The seed as printed (no funnel guard) lets |Ψ| pass 1; η flips sign and control is lost."""
 
-    def literal_surface(self, axis, t, e):
-        # eqs. 21-34 as printed: nothing stops Ψ from crossing ±1
-        p = self.params
-        phi, phi_dot = ppc.scale(t, p.k_m, p.decay)
-        r2 = e * e + p.vartheta
-        xi = e / math.sqrt(r2)
-        psi = phi * xi
-        common = (1 + psi * psi) / (1 - psi * psi) ** 2
-        eta = psi / (1 - psi * psi)
-        rho1 = common * phi * p.vartheta / r2**1.5
-        rho2 = common * phi_dot * xi
-        return eta, rho1, rho2, psi, ppc.bound_from_omega(1 / phi, p.vartheta), None
+    build = kernel.law_parameters
 
-    monkeypatch.setattr(AdaptiveController, "_surface", literal_surface)
+    def literal_law(params, period_s):
+        # eqs. 21-34 as printed: nothing stops Ψ from crossing ±1 (the kernel's unguarded code)
+        law = build(params, period_s)
+        law[kernel.L_POLICY] = kernel.UNGUARDED
+        return law
+
+    monkeypatch.setattr(kernel, "law_parameters", literal_law)
     r = run_experiment(config.load(MISMATCH_TOML, {"run.x0": [-0.7, 3.0, 0.0, 0.0]}))
     assert r.status == "tripped" and "envelope" in r.reason
     assert np.abs(r.column("psi_yaw")).max() > 1.0

@@ -9,7 +9,6 @@ which is what is used here.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 AXES = ("pitch", "yaw")  #: the plant's two axes, in the order of every per-axis pair
@@ -32,38 +31,31 @@ class HeliParams:
     g: float = 9.81  #: gravitational acceleration [m / s^2]
 
 
+def _kernel():
+    from heli_service.core import kernel  # imports numba: only where the model runs
+
+    return kernel
+
+
 def drift_and_gain(
     p: HeliParams, pitch: float, pitch_rate: float, yaw_rate: float
 ) -> tuple[float, float, float, float, float, float]:
     """Q(x) and P(x) of ẋ2 = Q + P U (seed eqs. 6-7, cos θ corrected).
 
     Returns ``(q_pitch, q_yaw, p11, p12, p21, p22)`` in rad/s² and rad/(s² V). Yaw does not
-    enter: the dynamics are invariant to the yaw angle.
+    enter: the dynamics are invariant to the yaw angle. The kernel
+    :func:`heli_service.core.kernel.drift_and_gain` on ``p``'s parameters.
     """
-    s, c = math.sin(pitch), math.cos(pitch)
-    ml2 = p.m * p.lcm * p.lcm
-    inertia_pitch = p.Jp + ml2
-    inertia_yaw = p.Jy + ml2 * c * c
-    q_pitch = (-p.m * p.g * p.lcm * c - p.Dp * pitch_rate - ml2 * yaw_rate * yaw_rate * s * c) / (
-        inertia_pitch
-    )
-    q_yaw = (-p.Dy * yaw_rate + 2.0 * ml2 * yaw_rate * pitch_rate * s * c) / inertia_yaw
-    return (
-        q_pitch,
-        q_yaw,
-        p.Kpp / inertia_pitch,
-        p.Kpy / inertia_pitch,
-        p.Kyp / inertia_yaw,
-        p.Kyy / inertia_yaw,
-    )
+    k = _kernel()
+    return k.drift_and_gain(k.model_array(p), pitch, pitch_rate, yaw_rate)
 
 
 def accelerations(
     p: HeliParams, pitch: float, pitch_rate: float, yaw_rate: float, v_pitch: float, v_yaw: float
 ) -> tuple[float, float]:
     """Angular accelerations (θ̈, φ̈) in rad/s² for motor voltages ``v_pitch``, ``v_yaw`` [V]."""
-    q_p, q_y, p11, p12, p21, p22 = drift_and_gain(p, pitch, pitch_rate, yaw_rate)
-    return q_p + p11 * v_pitch + p12 * v_yaw, q_y + p21 * v_pitch + p22 * v_yaw
+    k = _kernel()
+    return k.accelerations(k.model_array(p), pitch, pitch_rate, yaw_rate, v_pitch, v_yaw)
 
 
 def derivative(
@@ -82,26 +74,11 @@ def rk4_step(
     v_yaw: float,
     dt: float,
 ) -> tuple[float, float, float, float]:
-    """One classical Runge-Kutta step of length ``dt`` [s] under zero-order-hold voltages."""
-    x0, x1, x2, x3 = state
-    k1 = derivative(p, state, v_pitch, v_yaw)
-    h = 0.5 * dt
-    k2 = derivative(
-        p, (x0 + h * k1[0], x1 + h * k1[1], x2 + h * k1[2], x3 + h * k1[3]), v_pitch, v_yaw
-    )
-    k3 = derivative(
-        p, (x0 + h * k2[0], x1 + h * k2[1], x2 + h * k2[2], x3 + h * k2[3]), v_pitch, v_yaw
-    )
-    k4 = derivative(
-        p, (x0 + dt * k3[0], x1 + dt * k3[1], x2 + dt * k3[2], x3 + dt * k3[3]), v_pitch, v_yaw
-    )
-    w = dt / 6.0
-    return (
-        x0 + w * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0]),
-        x1 + w * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1]),
-        x2 + w * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2]),
-        x3 + w * (k1[3] + 2.0 * k2[3] + 2.0 * k3[3] + k4[3]),
-    )
+    """One classical Runge-Kutta step of length ``dt`` [s] under zero-order-hold voltages
+    (the kernel :func:`heli_service.core.kernel.rk4_step`; a plant that steps often keeps
+    ``model_array(p)`` and calls the kernel itself)."""
+    k = _kernel()
+    return k.rk4_step(k.model_array(p), *state, v_pitch, v_yaw, dt)
 
 
 def hover_voltage(p: HeliParams) -> float:

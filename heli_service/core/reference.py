@@ -6,10 +6,15 @@ Each reference is a small frozen object with ``at(t)`` returning a :class:`RefSa
 from __future__ import annotations
 
 import math
-from bisect import bisect_left, bisect_right
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
+
+import numpy as np
+
+#: the first slot of an encoded reference (the kernel's REF_* codes, which numba needs as its
+#: own globals): sine, hold, steps
+REF_SINE, REF_HOLD, REF_STEPS = 0, 1, 2
 
 
 class RefSample(NamedTuple):
@@ -40,19 +45,22 @@ class Sine:
     yaw_offset: float = 0.0
     phase_rad: float = 0.0
 
-    def at(self, t: float) -> RefSample:
-        w = self.frequency_rad_s
-        s = math.sin(w * t + self.phase_rad)
-        c = math.cos(w * t + self.phase_rad)
-        ap, ay = self.pitch_amplitude, self.yaw_amplitude
-        return RefSample(
-            self.pitch_offset + ap * s,
-            self.yaw_offset + ay * s,
-            ap * w * c,
-            ay * w * c,
-            -ap * w * w * s,
-            -ay * w * w * s,
+    def encoded(self) -> np.ndarray:
+        """This reference as the kernel's array (:func:`~heli_service.core.kernel.reference_at`)."""
+        return np.array(
+            (
+                REF_SINE,
+                self.pitch_amplitude,
+                self.yaw_amplitude,
+                self.frequency_rad_s,
+                self.pitch_offset,
+                self.yaw_offset,
+                self.phase_rad,
+            )
         )
+
+    def at(self, t: float) -> RefSample:
+        return _at(self.encoded(), t)
 
 
 @dataclass(frozen=True, slots=True)
@@ -62,22 +70,12 @@ class Hold:
     pitch: float = 0.0
     yaw: float = 0.0
 
+    def encoded(self) -> np.ndarray:
+        """This reference as the kernel's array (:func:`~heli_service.core.kernel.reference_at`)."""
+        return np.array((REF_HOLD, self.pitch, self.yaw))
+
     def at(self, t: float) -> RefSample:
-        return RefSample(self.pitch, self.yaw, 0.0, 0.0, 0.0, 0.0)
-
-
-def smoothstep(u: float) -> tuple[float, float, float]:
-    """Quintic smooth step s(u) = 10u³ − 15u⁴ + 6u⁵ on [0, 1] with s′ and s″ (C² at both ends)."""
-    if u <= 0.0:
-        return 0.0, 0.0, 0.0
-    if u >= 1.0:
-        return 1.0, 0.0, 0.0
-    u2 = u * u
-    return (
-        u2 * u * (10.0 - 15.0 * u + 6.0 * u2),
-        30.0 * u2 * (1.0 - u) * (1.0 - u),
-        60.0 * u * (1.0 - u) * (1.0 - 2.0 * u),
-    )
+        return _at(self.encoded(), t)
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,29 +103,32 @@ class Steps:
             f"yaw {self.yaw[-1]:g} rad, transition {self.transition_s:g} s)"
         )
 
+    def encoded(self) -> np.ndarray:
+        """This reference as the kernel's array (:func:`~heli_service.core.kernel.reference_at`)."""
+        return np.concatenate(
+            (
+                (REF_STEPS, len(self.times_s), self.transition_s),
+                (self.initial_pitch, self.initial_yaw),
+                np.asarray(self.times_s, dtype=float),
+                np.asarray(self.pitch, dtype=float),
+                np.asarray(self.yaw, dtype=float),
+            )
+        )
+
     def at(self, t: float) -> RefSample:
-        # Superpose one smooth increment per move, so overlapping moves stay C². The moves
-        # already over add up to the last one's set-point, so only those still under way are
-        # summed: bisection makes a sample O(log n) in the moves, not O(n).
-        k1, k2 = 1.0 / self.transition_s, 1.0 / self.transition_s**2
-        times, pitch, yaw = self.times_s, self.pitch, self.yaw
-        begun = bisect_right(times, t)
-        # over: (t - start)·k1 ≥ 1, smoothstep's own test, so the two agree at the boundary
-        over = bisect_left(times, True, hi=begun, key=lambda start: (t - start) * k1 < 1.0)
-        if over:
-            p, y = pitch[over - 1], yaw[over - 1]
-        else:
-            p, y = self.initial_pitch, self.initial_yaw
-        dp = dy = ap = ay = 0.0
-        prev_p, prev_y = p, y
-        for i in range(over, begun):
-            s, ds, dds = smoothstep((t - times[i]) * k1)
-            step_p, step_y = pitch[i] - prev_p, yaw[i] - prev_y
-            p += step_p * s
-            y += step_y * s
-            dp += step_p * ds * k1
-            dy += step_y * ds * k1
-            ap += step_p * dds * k2
-            ay += step_y * dds * k2
-            prev_p, prev_y = pitch[i], yaw[i]
-        return RefSample(p, y, dp, dy, ap, ay)
+        # one smooth increment per move still under way (the kernel's reference_at)
+        return _at(self.encoded(), t)
+
+
+def _at(encoded: np.ndarray, t: float) -> RefSample:
+    from heli_service.core.kernel import reference_at  # imports numba: only where it runs
+
+    return RefSample(*reference_at(encoded, t))
+
+
+def __getattr__(name: str):
+    if name == "smoothstep":  # a kernel (imports numba)
+        from heli_service.core import kernel
+
+        return kernel.smoothstep
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

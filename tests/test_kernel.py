@@ -1,0 +1,123 @@
+"""The compiled law against its oracle: the pure-Python law's samples (tests/data).
+
+tests/data/controller_oracle.npz was recorded by tests/data/make_controller_oracle.py from
+the pure-Python ``AdaptiveController.step`` before it was retired (issue 12); the kernel must
+reproduce every output of every sample from the same inputs, and the same closed loops.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers.sim import SimPlant
+from heli_service.core.controller import AdaptiveController
+from heli_service.core.reference import RefSample
+
+DATA = Path(__file__).parent / "data"
+sys.path.insert(0, str(DATA))
+from make_controller_oracle import ACTIONS, CASES, overrides_of  # noqa: E402
+
+from heli_service.config import load  # noqa: E402
+
+ORACLE = np.load(DATA / "controller_oracle.npz")
+TOLERANCE = 1e-12
+
+
+def _setup(settings: dict, duration_s: float):
+    cfg = load(None, overrides_of({**settings, "run.duration_s": duration_s}))
+    period = 1.0 / cfg.run.rate_hz
+    return cfg, period, AdaptiveController(cfg.controller_params(), period)
+
+
+def _close(actual: np.ndarray, expected: np.ndarray) -> float:
+    """The largest difference, relative to max(1, |expected|); inf matched by inf."""
+    both_inf = np.isinf(expected) & (actual == expected)
+    with np.errstate(invalid="ignore"):  # inf − inf where both are inf: masked below
+        gap = np.abs(actual - expected)
+    diff = np.where(both_inf, 0.0, gap / np.maximum(1.0, np.abs(expected)))
+    return float(np.max(diff))
+
+
+@pytest.mark.parametrize("name,duration_s,settings", CASES, ids=[c[0] for c in CASES])
+def test_kernel_replays_the_oracle_sample_by_sample(name, duration_s, settings):
+    """Fed the oracle's inputs, the compiled law gives its outputs and its events."""
+    _cfg, _period, ctrl = _setup(settings, duration_s)
+    inputs, outputs = ORACLE[f"{name}/inputs"], ORACLE[f"{name}/outputs"]
+    got, events = [], []
+    for k, (t, pitch, yaw, pr, yr, *ref) in enumerate(inputs.tolist()):
+        out = ctrl.step(t, pitch, yaw, pr, yr, RefSample(*ref))
+        got.append((*out[:17], float(out.abort)))
+        events += [
+            (k, ("pitch", "yaw").index(e.axis), e.psi, e.error_rad, ACTIONS.index(e.action))
+            for e in out.events
+        ]
+    assert _close(np.array(got), outputs) <= TOLERANCE
+    expected_events = ORACLE[f"{name}/events"]
+    assert len(events) == len(expected_events)
+    if events:
+        assert _close(np.array(events, dtype=float), expected_events) <= TOLERANCE
+
+
+@pytest.mark.parametrize("name,duration_s,settings", CASES, ids=[c[0] for c in CASES])
+def test_kernel_closes_the_same_loop(name, duration_s, settings):
+    """The compiled law and the compiled plant close the loop through the oracle's states."""
+    cfg, period, ctrl = _setup(settings, duration_s)
+    plant = SimPlant(cfg.plant.true_params(), cfg.run.x0, period, limits=cfg.plant.voltage_limits())
+    reference = cfg.reference.build()
+    inputs = ORACLE[f"{name}/inputs"]
+    got = []
+    for _ in range(len(inputs)):
+        m = plant.read()
+        ref = reference.at(m.time_s)
+        got.append((m.time_s, m.pitch, m.yaw, m.pitch_rate, m.yaw_rate, *ref))
+        out = ctrl.step(m.time_s, m.pitch, m.yaw, m.pitch_rate, m.yaw_rate, ref)
+        plant.write(out.u_pitch, out.u_yaw)
+    assert _close(np.array(got), inputs) <= TOLERANCE
+
+
+def test_the_law_runs_as_plain_python_without_the_jit(tmp_path):
+    """NUMBA_DISABLE_JIT=1: the same source runs uncompiled (test_controller and two oracle
+    replays in a subprocess), and the kernels there are plain Python functions."""
+    env = {**os.environ, "NUMBA_DISABLE_JIT": "1", "PYTHONPATH": os.pathsep.join(sys.path)}
+    root = Path(__file__).parent
+    plain = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import types; from heli_service.core import kernel; "
+            "print(isinstance(kernel.law_step, types.FunctionType))",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert plain.stdout.strip() == "True", plain.stderr
+    replays = "test_kernel.py::test_kernel_replays_the_oracle_sample_by_sample"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pytest",
+            "-q",
+            "-x",
+            "-p",
+            "no:cacheprovider",
+            str(root / "test_controller.py"),
+            f"{root / replays}[hostile_b_classic]",
+            f"{root / replays}[hostile_b_ppc_clamp]",
+        ],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=900,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    assert " passed" in proc.stdout and "compiling the control law" not in proc.stderr
