@@ -82,8 +82,9 @@ def test_kernel_closes_the_same_loop(name, duration_s, settings):
 
 
 def test_the_law_runs_as_plain_python_without_the_jit(tmp_path):
-    """NUMBA_DISABLE_JIT=1: the same source runs uncompiled (test_controller and two oracle
-    replays in a subprocess), and the kernels there are plain Python functions."""
+    """NUMBA_DISABLE_JIT=1: the same source runs uncompiled (the short cases of
+    test_controller and two oracle replays in a subprocess), and the kernels there are plain
+    Python functions."""
     env = {**os.environ, "NUMBA_DISABLE_JIT": "1", "PYTHONPATH": os.pathsep.join(sys.path)}
     root = Path(__file__).parent
     plain = subprocess.run(
@@ -112,6 +113,9 @@ def test_the_law_runs_as_plain_python_without_the_jit(tmp_path):
             str(root / "test_controller.py"),
             f"{root / replays}[hostile_b_classic]",
             f"{root / replays}[hostile_b_ppc_clamp]",
+            "-k",  # the short cases of test_controller (plain Python is ~50× slower)
+            "seeded or secant or coupled or classic_control_law or infeasible or nan_measurement"
+            " or clamp_and_abort or u_max or hostile",
         ],
         env=env,
         capture_output=True,

@@ -722,3 +722,176 @@ def compiled_law_step():
 
 
 JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
+
+
+# -- the whole closed loop: the law and the ideal simulated plant ------------------------------
+#: how a block of :func:`closed_loop` ended
+LOOP_DONE, LOOP_MEASUREMENT, LOOP_NOT_FINITE, LOOP_ABORT = 0, 1, 2, 3
+#: one funnel event of :func:`closed_loop`: step, axis (0 pitch, 1 yaw), action code, Ψ, e
+EVENT_WIDTH = 5
+#: the row slots :func:`closed_loop` fills, in this order (signal names of
+#: :data:`heli_service.run.schema.SIGNALS`, which the caller maps to columns)
+ROW_FIELDS = (
+    "step",
+    "time_s",
+    "pitch",
+    "yaw",
+    "pitch_rate",
+    "yaw_rate",
+    "pitch_ref",
+    "yaw_ref",
+    "e_pitch",
+    "e_yaw",
+    "bound_pitch",
+    "bound_yaw",
+    "omega_pitch",
+    "omega_yaw",
+    "funnel_clock_pitch",
+    "funnel_clock_yaw",
+    "v_pitch",
+    "v_yaw",
+    "u_pitch",
+    "u_yaw",
+    "weight_norm",
+    "xi_hat_pitch",
+    "xi_hat_yaw",
+    "psi_pitch",
+    "psi_yaw",
+)
+
+
+@jit
+def closed_loop(
+    law: np.ndarray,
+    state: np.ndarray,
+    plant_model: np.ndarray,
+    plant: np.ndarray,
+    ref: np.ndarray,
+    period_s: float,
+    substeps: int,
+    limits: np.ndarray,
+    envelope: np.ndarray,
+    first: int,
+    count: int,
+    rows: np.ndarray,
+    columns: np.ndarray,
+    events: np.ndarray,
+) -> tuple[int, int, int]:
+    """Samples ``first`` … ``first + count − 1`` of an offline run of the law on the ideal
+    simulated plant (RK4, ``substeps`` per period ``period_s`` [s], zero-order hold), as the
+    per-sample loop takes them: read, check the envelope, reference, law, clamp, step.
+
+    ``plant`` is the plant's state (pitch, yaw [rad], rates [rad/s]), updated in place;
+    ``limits`` the driver's clamp (pitch min, max, yaw min, max [V]); ``envelope`` the
+    safety limits |pitch|, |yaw| [rad]. Row k − first of ``rows`` gets sample k in the
+    columns ``columns`` gives for :data:`ROW_FIELDS`; ``events`` (2·count, EVENT_WIDTH)
+    the funnel events. Returns (samples done, events written, LOOP_* status): it stops
+    before storing a sample whose measurement leaves the envelope or is not finite, whose
+    control is not finite, or whose funnel event asks to abort (its events are written).
+    """
+    nodes = int(law[L_NODES])
+    out = state[STATE_WIDTH + 3 * nodes :]
+    h = period_s / substeps
+    n_events = 0
+    for i in range(count):
+        k = first + i
+        pitch, yaw, pitch_rate, yaw_rate = plant[0], plant[1], plant[2], plant[3]
+        t = k * period_s
+        if (
+            not (
+                math.isfinite(pitch)
+                and math.isfinite(yaw)
+                and math.isfinite(pitch_rate)
+                and math.isfinite(yaw_rate)
+            )
+            or abs(pitch) > envelope[0]
+            or abs(yaw) > envelope[1]
+        ):
+            return i, n_events, LOOP_MEASUREMENT
+        rp, ry, rpr, ryr, _, _ = reference_at(ref, t)
+        law_step(law, state, t, pitch, yaw, pitch_rate, yaw_rate, rp, ry, rpr, ryr)
+        for axis in range(2):
+            code = out[O_EVENT + 3 * axis]
+            if code != 0.0:
+                events[n_events, 0] = k
+                events[n_events, 1] = axis
+                events[n_events, 2] = code
+                events[n_events, 3] = out[O_EVENT + 3 * axis + 1]
+                events[n_events, 4] = out[O_EVENT + 3 * axis + 2]
+                n_events += 1
+        if out[O_ABORT] != 0.0:
+            return i, n_events, LOOP_ABORT
+        if not (math.isfinite(out[0]) and math.isfinite(out[1])):
+            return i, n_events, LOOP_NOT_FINITE
+        u_p, u_y = out[2], out[3]
+        if u_p != u_p:
+            u_p = 0.0
+        if u_y != u_y:
+            u_y = 0.0
+        u_p = min(max(u_p, limits[0]), limits[1])
+        u_y = min(max(u_y, limits[2]), limits[3])
+        row = rows[i]
+        values = (
+            float(k),
+            t,
+            pitch,
+            yaw,
+            pitch_rate,
+            yaw_rate,
+            rp,
+            ry,
+            out[4],
+            out[5],
+            out[6],
+            out[7],
+            out[8],
+            out[9],
+            out[10],
+            out[11],
+            out[0],
+            out[1],
+            u_p,
+            u_y,
+            out[14],
+            out[15],
+            out[16],
+            out[12],
+            out[13],
+        )
+        for c in range(len(values)):
+            row[columns[c]] = values[c]
+        for _ in range(substeps):
+            pitch, yaw, pitch_rate, yaw_rate = rk4_step(
+                plant_model, pitch, yaw, pitch_rate, yaw_rate, u_p, u_y, h
+            )
+        plant[0], plant[1], plant[2], plant[3] = pitch, yaw, pitch_rate, yaw_rate
+    return count, n_events, LOOP_DONE
+
+
+def _warm_closed_loop() -> None:
+    from heli_service.core.controller import ControllerParams
+
+    law = law_parameters(ControllerParams(), 1e-3)
+    model = law[LAW_WIDTH : LAW_WIDTH + MODEL_WIDTH].copy()
+    columns = np.arange(len(ROW_FIELDS), dtype=np.int64)
+    closed_loop(
+        law,
+        initial_state(int(law[L_NODES])),
+        model,
+        np.zeros(4),
+        np.array((1.0, 0.0, 0.0)),
+        1e-3,
+        1,
+        np.array((-24.0, 24.0, -24.0, 24.0)),
+        np.array((1.0, 3.0)),
+        0,
+        2,
+        np.zeros((2, len(ROW_FIELDS))),
+        columns,
+        np.zeros((4, EVENT_WIDTH)),
+    )
+
+
+def compiled_closed_loop():
+    """:func:`closed_loop`, ready to call (compiled or loaded once)."""
+    return compiled("closed_loop", _warm_closed_loop)

@@ -33,6 +33,10 @@ class Reference(Protocol):
 
     def at(self, t: float) -> RefSample: ...
 
+    def encoded(self) -> np.ndarray:
+        """The reference as the array :func:`heli_service.core.kernel.reference_at` reads."""
+        ...
+
 
 @dataclass(frozen=True, slots=True)
 class Sine:

@@ -22,11 +22,14 @@ from typing import Any, Protocol
 import numpy as np
 
 from drivers.base import Driver
+from drivers.sim import SimPlant
 from heli_service.config import Config
-from heli_service.core.controller import AdaptiveController, ControlOutput
+from heli_service.core import kernel
+from heli_service.core.controller import AdaptiveController, ControlOutput, FunnelEvent
 from heli_service.core.model import AXES
 from heli_service.core.reference import RefSample
 from heli_service.errors import DriverError, Infeasible, SafetyTrip
+from heli_service.run import offline
 from heli_service.run.plant import open_plant
 from heli_service.run.realtime import Pacer, realtime_thread
 from heli_service.run.result import (
@@ -162,11 +165,16 @@ class SaturationWatch:
         """Take one sample's commanded ``v`` and applied ``u`` [V] per axis at ``time_s`` [s]."""
         saturated = self._saturated
         if v_pitch != u_pitch or saturated["pitch"]:  # cheap when nothing saturates
-            self._axis(step, time_s, "pitch", v_pitch, u_pitch)
+            self.axis(step, time_s, "pitch", v_pitch, u_pitch)
         if v_yaw != u_yaw or saturated["yaw"]:
-            self._axis(step, time_s, "yaw", v_yaw, u_yaw)
+            self.axis(step, time_s, "yaw", v_yaw, u_yaw)
 
-    def _axis(self, step: int, time_s: float, axis: str, v: float, u: float) -> None:
+    @property
+    def saturated(self) -> dict[str, bool]:
+        """Whether U departed from v on each axis at the last sample checked."""
+        return self._saturated
+
+    def axis(self, step: int, time_s: float, axis: str, v: float, u: float) -> None:
         saturated = v != u
         if saturated and not self._saturated[axis] and time_s >= self._quiet_until[axis]:
             self._events.emit(
@@ -277,11 +285,16 @@ class _Run:
     def samples(self, pacer: Pacer, progress: Callable[[int, int], None] | None) -> None:
         """Take every sample until the end, a stop or an e-stop (exceptions end it too)."""
         cfg, driver, control, rows = self.cfg, self.driver, self.control, self.rows
+        sample_taps = [tap.on_sample for tap in self.taps if hasattr(tap, "on_sample")]
+        if offline.runs_in_kernel(cfg, driver, bool(sample_taps)):
+            self._kernel_samples(pacer, progress)
+            return
         controller = AdaptiveController(cfg.controller_params(), pacer.period_s)
         reference = cfg.reference.build()
+        reference_code = reference.encoded()
+        reference_at = kernel.reference_at
         check_measurement = self.supervisor.check_measurement
         saturation, feeder = self.saturation.check, self.feeder.after
-        sample_taps = [tap.on_sample for tap in self.taps if hasattr(tap, "on_sample")]
         realtime, period, total = cfg.realtime, pacer.period_s, self.total
         progress_every = max(1, min(500, total // 100 or 1))
         perf = time.perf_counter
@@ -299,6 +312,7 @@ class _Run:
             new_reference = control.take_reference()
             if new_reference is not None:
                 reference = new_reference
+                reference_code = reference.encoded()
                 self.log.emit(
                     k, control.time_s, EventKind.REFERENCE, f"reference changed to {reference}"
                 )
@@ -309,7 +323,7 @@ class _Run:
                 self._check_feasible(controller, m.pitch, m.yaw, reference.at(0.0))
             t = m.time_s - t0
             check_measurement(m.pitch, m.yaw, m.pitch_rate, m.yaw_rate)
-            ref = reference.at(t)
+            ref = RefSample(*reference_at(reference_code, t))
             out = controller.step(t, m.pitch, m.yaw, m.pitch_rate, m.yaw_rate, ref)
             if out.events:
                 self._funnel(k, out)
@@ -334,6 +348,65 @@ class _Run:
             feeder(done)
             if progress is not None and done % progress_every == 0:
                 progress(done, total)
+
+    def _kernel_samples(self, pacer: Pacer, progress: Callable[[int, int], None] | None) -> None:
+        """The offline sim run in blocks of the compiled closed loop (:mod:`.offline`): the
+        rows, events and endings of :meth:`samples`, a block at a time; a stop (or e-stop)
+        is taken between blocks."""
+        cfg, control, rows, total = self.cfg, self.control, self.rows, self.total
+        driver = self.driver
+        assert isinstance(driver, SimPlant)
+        reference = cfg.reference.build()
+        m = driver.read()
+        controller = AdaptiveController(cfg.controller_params(), pacer.period_s)
+        self._check_feasible(controller, m.pitch, m.yaw, reference.at(0.0))
+        loop = offline.KernelLoop(cfg, driver, reference.encoded())  # compiles, once
+        block = block_samples(cfg) or offline.BLOCK_SAMPLES
+        timing = [COLUMN["period_s"], COLUMN["compute_s"]]
+        watch = self.saturation
+        progress_every = max(1, min(500, total // 100 or 1))
+        perf = time.perf_counter
+        self.wall_start = perf()  # the loop's time, not the compile's (once, before)
+        k = 0
+        while k < total:
+            if control.stopping:
+                if self._stop_requested():  # offline there is no 0 V sample to log
+                    self._estopped(max(k - 1, 0), self.last_time_s())
+                break
+            new_reference = control.take_reference()
+            if new_reference is not None:
+                reference = new_reference
+                loop.reference = reference.encoded()
+                self.log.emit(
+                    k, control.time_s, EventKind.REFERENCE, f"reference changed to {reference}"
+                )
+            view = rows[k : min(k + block, total)]
+            started = perf()
+            done, funnel, status = loop.block(k, view)
+            view[:done, timing] = (perf() - started) / max(done, 1)
+            view[:done, COLUMN["lateness_s"]] = 0.0
+            offline.replay_events(
+                view[:done],
+                funnel,
+                watch.axis,
+                watch.saturated,
+                self._funnel_events,
+                k,
+                pacer.period_s,
+            )
+            k += done
+            self.done = k
+            control.samples_done, control.time_s = k, self.last_time_s()
+            if status == kernel.LOOP_ABORT:
+                self._abort()
+            if status == kernel.LOOP_MEASUREMENT:
+                self.supervisor.check_measurement(*driver.state)  # raises: the same message
+                raise SafetyTrip("measurement left the envelope")  # (unreachable: checked)
+            if status == kernel.LOOP_NOT_FINITE:
+                raise SafetyTrip("controller output is not finite (NaN or inf)")
+            self.feeder.after(k)
+            if progress is not None and (k % progress_every == 0 or k == total):
+                progress(k, total)
 
     def _check_feasible(
         self, controller: AdaptiveController, pitch: float, yaw: float, ref: RefSample
@@ -361,9 +434,20 @@ class _Run:
 
     def _funnel(self, step: int, out: ControlOutput) -> None:
         """Log the sample's funnel events; SafetyTrip when the policy says abort."""
+        self._funnel_events(step, out.events)
+        if out.abort:
+            self._abort()
+
+    def _abort(self) -> None:
+        classic = self.cfg.run.variant is Variant.CLASSIC_PPC
+        key = "controller.classic.funnel_policy" if classic else "controller.funnel_policy"
+        raise SafetyTrip(f"funnel reached with {key} = abort")
+
+    def _funnel_events(self, step: int, events: Sequence[FunnelEvent]) -> None:
+        """Log funnel events of sample ``step``."""
         classic = self.cfg.run.variant is Variant.CLASSIC_PPC
         closeness = "e/ρ" if classic else "Ψ"
-        for ev in out.events:
+        for ev in events:
             self.log.emit(
                 step,
                 ev.time_s,
@@ -375,9 +459,6 @@ class _Run:
                 error_rad=ev.error_rad,
                 action=ev.action,
             )
-        if out.abort:
-            key = "controller.classic.funnel_policy" if classic else "controller.funnel_policy"
-            raise SafetyTrip(f"funnel reached with {key} = abort")
 
     def ended(self, status: Status, reason: str, fault: str = "", **data: Any) -> None:
         """The run ended by an exception: its status, and a fault event when there is one."""

@@ -1,0 +1,107 @@
+"""Offline sim runs in the compiled closed loop give the per-sample loop's run.
+
+The per-sample loop (forced by making :func:`heli_service.run.offline.runs_in_kernel` say
+no) is the reference: every row except the timing columns equal, the same events in the
+same order, the same ending, for the paper run, hostile starts with every funnel action, a
+trip and an abort; and :func:`~heli_service.run.offline.simulate` is that run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from conftest import MISMATCH_TOML
+
+from heli_service import config
+from heli_service.run import offline
+from heli_service.run.loop import run_experiment
+from heli_service.run.schema import COLUMN, WIDTH
+
+TIMING = {COLUMN["period_s"], COLUMN["compute_s"], COLUMN["lateness_s"]}
+KEEP = [i for i in range(WIDTH) if i not in TIMING]
+HOSTILE = {"run.x0": [-0.7, 3.0, 0.0, 0.0]}
+CASES = {
+    "paper": {"run.duration_s": 3.0},
+    "reanchor": {**HOSTILE, "run.duration_s": 3.0},
+    "clamp": {**HOSTILE, "controller.funnel_policy": "clamp", "run.duration_s": 3.0},
+    "abort": {**HOSTILE, "controller.funnel_policy": "abort"},
+    "classic_clamp": {
+        "run.x0": [0.8, 2.0, 0.0, 0.0],
+        "run.variant": "classic_ppc",
+        "controller.classic.rho0": 2.1,
+        "controller.classic.decay": 8.0,
+        "controller.classic.funnel_policy": "clamp",
+        "run.duration_s": 3.0,
+    },
+    # saturates, then pitch leaves the envelope: a trip on the measurement
+    "saturating": {**HOSTILE, "controller.u_max": [5.0, 5.0], "run.duration_s": 3.0},
+    "substeps": {"plant.substeps": 4, "run.duration_s": 1.0, "reference.kind": "steps"},
+    "infeasible": {**HOSTILE, "run.variant": "classic_ppc"},
+}
+
+#: how each case ends (the rest complete), so that every ending is covered
+ENDINGS = {"abort": "tripped", "saturating": "tripped", "infeasible": "infeasible"}
+
+
+def _events(result):
+    # the run id differs between the two runs; everything else must not
+    return [
+        (e.step, e.time_s, e.kind, e.message.replace(result.info.run_id, "<id>"), dict(e.data))
+        for e in result.events
+    ]
+
+
+@pytest.mark.parametrize("name", CASES)
+def test_kernel_run_is_the_per_sample_run(name, monkeypatch):
+    cfg = config.load(MISMATCH_TOML, CASES[name])
+    fast = run_experiment(cfg)
+    with monkeypatch.context() as patch:
+        patch.setattr(offline, "runs_in_kernel", lambda *args: False)
+        slow = run_experiment(cfg)
+    assert fast.status == ENDINGS.get(name, "completed")
+    assert (fast.status, fast.reason) == (slow.status, slow.reason)
+    assert fast.samples.shape == slow.samples.shape
+    np.testing.assert_array_equal(fast.samples[:, KEEP], slow.samples[:, KEEP])
+    assert _events(fast) == _events(slow)
+    assert fast.metrics == slow.metrics or name == "infeasible"
+
+
+def test_the_kernel_path_is_taken_and_fast():
+    """A 20 s paper run: the loop takes well under the per-sample loop's ~0.5 s."""
+    cfg = config.load(overrides={"run.duration_s": 20.0})
+    result = run_experiment(cfg)
+    assert result.samples.shape[0] == 20_000
+    assert result.wall_s < 0.25  # ~0.03 s measured; the per-sample loop ~0.5-1 s
+
+
+def test_simulate_is_the_offline_run():
+    cfg = config.load(MISMATCH_TOML, {**HOSTILE, "run.duration_s": 1.0, "run.realtime": True})
+    result = offline.simulate(cfg)
+    assert result.status == "completed" and not result.info.config.run.realtime
+    direct = run_experiment(cfg.model_copy(update={"run": result.info.config.run}))
+    np.testing.assert_array_equal(result.samples[:, KEEP], direct.samples[:, KEEP])
+
+
+def test_a_tap_with_per_sample_rows_keeps_the_per_sample_loop():
+    class SampleTap:
+        def __init__(self):
+            self.rows = 0
+
+        def on_start(self, run):
+            pass
+
+        def on_block(self, rows):
+            return None
+
+        def on_event(self, event):
+            pass
+
+        def on_sample(self, row):
+            self.rows += 1
+
+        def close(self, result):
+            pass
+
+    tap = SampleTap()
+    run_experiment(config.load(overrides={"run.duration_s": 0.2}), taps=[tap])
+    assert tap.rows == 200
