@@ -24,6 +24,16 @@ ROOT = Path(__file__).resolve().parent.parent
 MISMATCH_TOML = ROOT / "tests" / "data" / "mismatch.toml"
 
 
+@pytest.fixture(scope="session", autouse=True)
+def compiled_kernels() -> None:
+    """Compile (or load) the control law's kernels before any test, so that the CLI runs
+    tests start load them from the cache and print no "compiling the control law" line."""
+    from heli_service.core import kernel
+
+    kernel.compiled_law_step()
+    kernel.compiled_closed_loop()
+
+
 def heli_exe() -> str:
     """The installed console script (the real CLI a user runs)."""
     exe = Path(sys.executable).with_name("heli")

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import heli
 
 from drivers.sim import SimPlant
 from heli_service.core.controller import AdaptiveController
@@ -125,3 +126,17 @@ def test_the_law_runs_as_plain_python_without_the_jit(tmp_path):
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
     assert " passed" in proc.stdout and "compiling the control law" not in proc.stderr
+
+
+def test_compiling_is_said_once_and_the_cache_is_used(tmp_path):
+    """A fresh cache: the first run says it compiles (once), the next loads silently."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    env.pop("NUMBA_DISABLE_JIT", None)
+    args = ("run", "--duration", "0.05", "--no-record")
+    first = heli(*args, cwd=tmp_path, env=env, timeout=600)
+    assert first.returncode == 0, first.stderr
+    assert first.stderr.count("compiling the control law (once)") == 1
+    second = heli(*args, cwd=tmp_path, env=env, timeout=600)
+    assert second.returncode == 0, second.stderr
+    assert "compiling" not in second.stderr
+    assert any((tmp_path / "cache").rglob("*.nbi"))  # numba's cache index files

@@ -27,6 +27,7 @@ the DSC filter, the NN, adaptation, saturation) is the same for the three.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import StrEnum
 from typing import Literal, NamedTuple
@@ -184,7 +185,7 @@ class AdaptiveController:
         self.period_s = period_s
         self.law = kernel.law_parameters(params, period_s)
         self._classic = params.classic_funnel()
-        self._step = kernel.compiled_law_step()
+        self._step: Callable[..., None] | None = None  # compiled (or loaded) at the first step: a check needs no kernel
         self.reset()
 
     def reset(self) -> None:
@@ -222,7 +223,10 @@ class AdaptiveController:
         ref: RefSample,
     ) -> ControlOutput:
         """Compute v and U for the measurement at time ``t`` [s since run start]."""
-        self._step(
+        step = self._step
+        if step is None:
+            step = self._step = self._kernel.compiled_law_step()
+        step(
             self.law,
             self.state,
             t,

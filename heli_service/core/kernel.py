@@ -691,6 +691,7 @@ class _CompileNotice(numba.core.event.Listener):
 
 
 _READY: dict[str, object] = {}
+_NOTICE = _CompileNotice()  # one line per process, whichever kernel compiles first
 
 
 def compiled(name: str, warm_up) -> object:
@@ -698,7 +699,7 @@ def compiled(name: str, warm_up) -> object:
     per process under the compile notice; returns the dispatcher."""
     if name not in _READY:
         started = time.perf_counter()
-        with numba.core.event.install_listener("numba:compile", _CompileNotice()):
+        with numba.core.event.install_listener("numba:compile", _NOTICE):
             warm_up()
         _READY[name] = globals()[name]
         _LOAD_S[name] = time.perf_counter() - started

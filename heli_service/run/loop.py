@@ -24,7 +24,6 @@ import numpy as np
 from drivers.base import Driver
 from drivers.sim import SimPlant
 from heli_service.config import Config
-from heli_service.core import kernel
 from heli_service.core.controller import AdaptiveController, ControlOutput, FunnelEvent
 from heli_service.core.model import AXES
 from heli_service.core.reference import RefSample
@@ -292,7 +291,8 @@ class _Run:
         controller = AdaptiveController(cfg.controller_params(), pacer.period_s)
         reference = cfg.reference.build()
         reference_code = reference.encoded()
-        reference_at = kernel.reference_at
+        from heli_service.core.kernel import reference_at  # numba: only once a run starts
+
         check_measurement = self.supervisor.check_measurement
         saturation, feeder = self.saturation.check, self.feeder.after
         realtime, period, total = cfg.realtime, pacer.period_s, self.total
@@ -353,6 +353,8 @@ class _Run:
         """The offline sim run in blocks of the compiled closed loop (:mod:`.offline`): the
         rows, events and endings of :meth:`samples`, a block at a time; a stop (or e-stop)
         is taken between blocks."""
+        from heli_service.core import kernel  # numba: only once a run starts
+
         cfg, control, rows, total = self.cfg, self.control, self.rows, self.total
         driver = self.driver
         assert isinstance(driver, SimPlant)
