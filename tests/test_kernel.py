@@ -65,21 +65,32 @@ def test_kernel_replays_the_oracle_sample_by_sample(name, duration_s, settings):
         assert _close(np.array(events, dtype=float), expected_events) <= TOLERANCE
 
 
+@pytest.mark.parametrize("with_reference", [False, True], ids=["step", "step_at"])
 @pytest.mark.parametrize("name,duration_s,settings", CASES, ids=[c[0] for c in CASES])
-def test_kernel_closes_the_same_loop(name, duration_s, settings):
-    """The compiled law and the compiled plant close the loop through the oracle's states."""
+def test_kernel_closes_the_same_loop(name, duration_s, settings, with_reference):
+    """The compiled law and the compiled plant close the loop through the oracle's states,
+    with the reference evaluated apart (``step``) or in the law's call (``step_at``, the
+    per-sample loop's)."""
     cfg, period, ctrl = _setup(settings, duration_s)
     plant = SimPlant(cfg.plant.true_params(), cfg.run.x0, period, limits=cfg.plant.voltage_limits())
     reference = cfg.reference.build()
-    inputs = ORACLE[f"{name}/inputs"]
-    got = []
+    code = reference.encoded()
+    inputs, outputs = ORACLE[f"{name}/inputs"], ORACLE[f"{name}/outputs"]
+    got, controls = [], []
     for _ in range(len(inputs)):
         m = plant.read()
-        ref = reference.at(m.time_s)
+        if with_reference:
+            out, ref = ctrl.step_at(m.time_s, m.pitch, m.yaw, m.pitch_rate, m.yaw_rate, code)
+        else:
+            ref = reference.at(m.time_s)
+            out = ctrl.step(m.time_s, m.pitch, m.yaw, m.pitch_rate, m.yaw_rate, ref)
         got.append((m.time_s, m.pitch, m.yaw, m.pitch_rate, m.yaw_rate, *ref))
-        out = ctrl.step(m.time_s, m.pitch, m.yaw, m.pitch_rate, m.yaw_rate, ref)
+        controls.append((*out[:17], float(out.abort)))
+        if out.abort:
+            break
         plant.write(out.u_pitch, out.u_yaw)
     assert _close(np.array(got), inputs) <= TOLERANCE
+    assert _close(np.array(controls), outputs) <= TOLERANCE
 
 
 def test_the_law_runs_as_plain_python_without_the_jit(tmp_path):

@@ -185,7 +185,10 @@ class AdaptiveController:
         self.period_s = period_s
         self.law = kernel.law_parameters(params, period_s)
         self._classic = params.classic_funnel()
-        self._step: Callable[..., None] | None = None  # compiled (or loaded) at the first step: a check needs no kernel
+        self._step_at: Callable[..., None] | None = None
+        self._step: Callable[..., None] | None = (
+            None  # compiled (or loaded) at the first step: a check needs no kernel
+        )
         self.reset()
 
     def reset(self) -> None:
@@ -240,8 +243,42 @@ class AdaptiveController:
             ref.yaw_rate,
         )
         values = self._out.tolist()
-        events, abort = control_events(values, t)
-        return ControlOutput._make((*values[:17], events, abort))
+        if values[_EVENT_PITCH] or values[_EVENT_YAW]:  # rare: a funnel event
+            events, abort = control_events(values, t)
+            return _make_output((*values[:17], events, abort))
+        values[17:] = _QUIET
+        return _make_output(values)
+
+    def step_at(
+        self,
+        t: float,
+        pitch: float,
+        yaw: float,
+        pitch_rate: float,
+        yaw_rate: float,
+        reference: np.ndarray,
+    ) -> tuple[ControlOutput, RefSample]:
+        """:meth:`step` at the reference encoded in ``reference`` (``Reference.encoded()``),
+        evaluated at ``t`` [s] in the same kernel call; returns the output and that sample."""
+        step = self._step_at
+        if step is None:
+            step = self._step_at = self._kernel.compiled_law_step_at()
+        step(self.law, self.state, reference, t, pitch, yaw, pitch_rate, yaw_rate)
+        values = self._out.tolist()
+        ref = _make_ref(values[_REF:])
+        if values[_EVENT_PITCH] or values[_EVENT_YAW]:  # rare: a funnel event
+            events, abort = control_events(values, t)
+            return _make_output((*values[:17], events, abort)), ref
+        values[17:] = _QUIET
+        return _make_output(values), ref
+
+
+#: the kernel's output slots (heli_service.core.kernel.O_EVENT, O_REF), checked there
+_EVENT_PITCH, _EVENT_YAW = 18, 21
+_QUIET = ((), False)  # no events, no abort
+_REF = 24
+_make_output = ControlOutput._make
+_make_ref = RefSample._make
 
 
 def control_events(values: list[float], t: float) -> tuple[tuple[FunnelEvent, ...], bool]:

@@ -108,7 +108,11 @@ OUT_FIELDS = (
 O_ABORT = len(OUT_FIELDS)  # 1.0 when the abort policy asks for a safe stop
 #: per axis (pitch, yaw): action code (0: no event), Ψ (classic: ẽ) reached, error [rad]
 O_EVENT = O_ABORT + 1
-OUT_WIDTH = O_EVENT + 6
+#: the reference sample a :func:`law_step_at` evaluated: pitch, yaw, rates, accelerations
+O_REF = O_EVENT + 6
+OUT_WIDTH = O_REF + 6
+# AdaptiveController.step reads these slots directly
+assert (O_EVENT, O_EVENT + 3, O_EVENT + 6) == (18, 21, 24)
 
 jit = numba.njit(cache=True)
 
@@ -524,15 +528,15 @@ def law_step(
     # ‖Z − c‖²/ζ² = ‖Z‖²/ζ² − 2 c·Z/ζ² + ‖c‖²/ζ²
     v_prev_p, v_prev_y = state[S_VPREV_P], state[S_VPREV_Y]
     u_max_p, u_max_y = law[L_UMAXP], law[L_UMAXY]
-    z_in = (
-        pitch,
-        yaw,
-        pitch_rate,
-        yaw_rate,
-        ref_pitch,
-        ref_yaw,
-        ref_pitch_rate,
-        ref_yaw_rate,
+    z_in = (  # float(): one homogeneous tuple whatever numbers the caller passes
+        float(pitch),
+        float(yaw),
+        float(pitch_rate),
+        float(yaw_rate),
+        float(ref_pitch),
+        float(ref_yaw),
+        float(ref_pitch_rate),
+        float(ref_yaw_rate),
         v_prev_p / u_max_p,
         v_prev_y / u_max_y,
     )
@@ -722,7 +726,46 @@ def compiled_law_step():
     return compiled("law_step", _warm_law_step)
 
 
+def _warm_law_step_at() -> None:
+    from heli_service.core.controller import ControllerParams
+
+    law = law_parameters(ControllerParams(), 1e-3)
+    hold = np.array((1.0, 0.0, 0.0))
+    law_step_at(law, initial_state(int(law[L_NODES])), hold, 0.0, 0.1, 0.1, 0.0, 0.0)
+
+
+def compiled_law_step_at():
+    """:func:`law_step_at`, ready to call once per sample (compiled or loaded once)."""
+    return compiled("law_step_at", _warm_law_step_at)
+
+
 JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
+
+
+@jit
+def law_step_at(
+    law: np.ndarray,
+    state: np.ndarray,
+    ref: np.ndarray,
+    t: float,
+    pitch: float,
+    yaw: float,
+    pitch_rate: float,
+    yaw_rate: float,
+) -> None:
+    """:func:`law_step` at the reference encoded in ``ref`` (:func:`reference_at`) at ``t``
+    [s], which it also writes into the output slots from :data:`O_REF`: the per-sample loop's
+    one kernel call per sample."""
+    rp, ry, rpr, ryr, rpa, rya = reference_at(ref, t)
+    law_step(law, state, t, pitch, yaw, pitch_rate, yaw_rate, rp, ry, rpr, ryr)
+    nodes = int(law[L_NODES])
+    out = state[STATE_WIDTH + 3 * nodes :]
+    out[O_REF] = rp
+    out[O_REF + 1] = ry
+    out[O_REF + 2] = rpr
+    out[O_REF + 3] = ryr
+    out[O_REF + 4] = rpa
+    out[O_REF + 5] = rya
 
 
 # -- the whole closed loop: the law and the ideal simulated plant ------------------------------

@@ -291,8 +291,6 @@ class _Run:
         controller = AdaptiveController(cfg.controller_params(), pacer.period_s)
         reference = cfg.reference.build()
         reference_code = reference.encoded()
-        from heli_service.core.kernel import reference_at  # numba: only once a run starts
-
         check_measurement = self.supervisor.check_measurement
         saturation, feeder = self.saturation.check, self.feeder.after
         realtime, period, total = cfg.realtime, pacer.period_s, self.total
@@ -323,8 +321,9 @@ class _Run:
                 self._check_feasible(controller, m.pitch, m.yaw, reference.at(0.0))
             t = m.time_s - t0
             check_measurement(m.pitch, m.yaw, m.pitch_rate, m.yaw_rate)
-            ref = RefSample(*reference_at(reference_code, t))
-            out = controller.step(t, m.pitch, m.yaw, m.pitch_rate, m.yaw_rate, ref)
+            out, ref = controller.step_at(
+                t, m.pitch, m.yaw, m.pitch_rate, m.yaw_rate, reference_code
+            )
             if out.events:
                 self._funnel(k, out)
             if not (math.isfinite(out.v_pitch) and math.isfinite(out.v_yaw)):
