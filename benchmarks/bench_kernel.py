@@ -7,8 +7,9 @@ Run from the project root::
 
 Prints, side by side, over the paper scenario's closed-loop inputs replayed open loop:
 
-1. the compiled law per sample as the real-time loop calls it (``AdaptiveController.step``:
-   the kernel call, its dispatch and the ControlOutput), and the bare kernel call;
+1. the compiled law per sample as the real-time loop calls it (``AdaptiveController.step_at``:
+   one kernel call for the reference and the law, its dispatch and the ControlOutput), the
+   same with the reference given (``step``), and the bare kernel call;
 2. the old pure-Python ``AdaptiveController.step``, from the oracle commit's own tree
    (``git archive`` of :data:`ORACLE_COMMIT` into a temporary folder, in a subprocess), and
    the same source uncompiled (``NUMBA_DISABLE_JIT=1``);
@@ -103,6 +104,23 @@ def time_bare_kernel(ctrl: AdaptiveController, meas, refs, n: int) -> np.ndarray
     return out
 
 
+def time_step_at(ctrl: AdaptiveController, meas, code: np.ndarray, n: int) -> np.ndarray:
+    """Per-call ns of ``ctrl.step_at`` (law and reference in one kernel call, what the
+    per-sample loop calls), same inputs."""
+    step = ctrl.step_at
+    for t, a, b, c, d in meas[:200]:
+        step(t, a, b, c, d, code)
+    ctrl.reset()
+    clock = time.perf_counter_ns
+    out = np.empty(n)
+    for i in range(n):
+        t, a, b, c, d = meas[i]
+        t0 = clock()
+        step(t, a, b, c, d, code)
+        out[i] = clock() - t0
+    return out
+
+
 def time_offline_loop(cfg: config.Config, reps: int) -> list[float]:
     """Per-sample s of the whole closed loop in the kernel over a 20 s paper run."""
     from heli_service.run.plant import open_plant
@@ -136,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
     _, meas, refs = record_input(cfg)
     ctrl = AdaptiveController(cfg.controller_params(), period)
     wrapped = np.concatenate([time_project(ctrl, meas, refs, calls, 200) for _ in range(reps)])
+    code = cfg.reference.build().encoded()
+    at = np.concatenate([time_step_at(ctrl, meas, code, calls) for _ in range(reps)])
     bare = np.concatenate([time_bare_kernel(ctrl, meas, refs, calls) for _ in range(reps)])
 
     with tempfile.TemporaryDirectory() as folder:
@@ -157,9 +177,10 @@ def main(argv: list[str] | None = None) -> int:
             f"  (n={len(ns)})"
         )
 
-    law_us = float(np.median(wrapped)) / 1e3
+    law_us = float(np.median(at)) / 1e3
     print(f"\n[1-2] control law per sample, paper inputs replayed ({calls} calls × {reps})")
-    print(line("compiled, AdaptiveController.step (loop)", wrapped))
+    print(line("compiled, step_at: law + reference (the loop's)", at))
+    print(line("compiled, AdaptiveController.step", wrapped))
     print(line("compiled, bare kernel call", bare))
     print(line(f"old pure-Python step ({ORACLE_COMMIT})", old))
     print(line("same source, NUMBA_DISABLE_JIT=1", plain))

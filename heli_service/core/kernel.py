@@ -698,14 +698,25 @@ _READY: dict[str, object] = {}
 _NOTICE = _CompileNotice()  # one line per process, whichever kernel compiles first
 
 
-def compiled(name: str, warm_up) -> object:
-    """The kernel ``name`` compiled (or loaded from the cache) by calling ``warm_up()`` once
-    per process under the compile notice; returns the dispatcher."""
+def compiled(name: str, warm_up, entry_point: bool = False) -> object:
+    """The kernel ``name`` compiled (or loaded from the cache) by calling it once per process
+    on ``warm_up()``'s arguments, under the compile notice.
+
+    With ``entry_point`` the compiled function for exactly those argument types is returned
+    instead of the dispatcher: it skips numba's type dispatch (~0.3-0.5 µs of an ~1.5 µs
+    call), for a caller that always passes the same types (AdaptiveController: float64
+    arrays it built, floats). Under NUMBA_DISABLE_JIT, the plain function.
+    """
     if name not in _READY:
         started = time.perf_counter()
+        function = globals()[name]
+        args = warm_up()
         with numba.core.event.install_listener("numba:compile", _NOTICE):
-            warm_up()
-        _READY[name] = globals()[name]
+            function(*args)
+        if entry_point and not JIT_DISABLED:
+            signature = tuple(numba.typeof(arg) for arg in args)
+            function = function.overloads[signature].entry_point
+        _READY[name] = function
         _LOAD_S[name] = time.perf_counter() - started
     return _READY[name]
 
@@ -714,29 +725,29 @@ def compiled(name: str, warm_up) -> object:
 _LOAD_S: dict[str, float] = {}
 
 
-def _warm_law_step() -> None:
+def _warm_law_step() -> tuple:
     from heli_service.core.controller import ControllerParams
 
     law = law_parameters(ControllerParams(), 1e-3)
-    law_step(law, initial_state(int(law[L_NODES])), 0.0, 0.1, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    return (law, initial_state(int(law[L_NODES])), 0.0, 0.1, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 
 def compiled_law_step():
     """:func:`law_step`, ready to call once per sample (compiled or loaded once)."""
-    return compiled("law_step", _warm_law_step)
+    return compiled("law_step", _warm_law_step, entry_point=True)
 
 
-def _warm_law_step_at() -> None:
+def _warm_law_step_at() -> tuple:
     from heli_service.core.controller import ControllerParams
 
     law = law_parameters(ControllerParams(), 1e-3)
     hold = np.array((1.0, 0.0, 0.0))
-    law_step_at(law, initial_state(int(law[L_NODES])), hold, 0.0, 0.1, 0.1, 0.0, 0.0)
+    return (law, initial_state(int(law[L_NODES])), hold, 0.0, 0.1, 0.1, 0.0, 0.0)
 
 
 def compiled_law_step_at():
     """:func:`law_step_at`, ready to call once per sample (compiled or loaded once)."""
-    return compiled("law_step_at", _warm_law_step_at)
+    return compiled("law_step_at", _warm_law_step_at, entry_point=True)
 
 
 JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
@@ -912,13 +923,13 @@ def closed_loop(
     return count, n_events, LOOP_DONE
 
 
-def _warm_closed_loop() -> None:
+def _warm_closed_loop() -> tuple:
     from heli_service.core.controller import ControllerParams
 
     law = law_parameters(ControllerParams(), 1e-3)
     model = law[LAW_WIDTH : LAW_WIDTH + MODEL_WIDTH].copy()
     columns = np.arange(len(ROW_FIELDS), dtype=np.int64)
-    closed_loop(
+    return (
         law,
         initial_state(int(law[L_NODES])),
         model,
