@@ -42,7 +42,7 @@ from drivers.protocol import (
     SetVoltages,
     encode,
 )
-from heli_service.core.model import HeliParams, rk4_step
+from heli_service.core.model import HeliParams
 
 DEVICE_ID = "heli-emulator"
 FIRMWARE = "emu-1.0"
@@ -76,6 +76,11 @@ class DeviceEmulator:
         log_every_s: float = 0.1,
     ) -> None:
         self.params = params or HeliParams()
+        from heli_service.core import kernel  # numba, loaded before the clock starts
+
+        self._model = kernel.model_array(self.params)
+        self._rk4 = kernel.rk4_step
+        self._rk4(self._model, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, TICK_S)  # compile or load now
         self.faults = faults or Faults()
         self.limits = limits
         self.calibration = calibration or EncoderCalibration()
@@ -283,6 +288,8 @@ class DeviceEmulator:
                 pass
 
     def _step(self) -> None:
-        pitch, yaw, pitch_rate, yaw_rate = rk4_step(self.params, self.state, *self.outputs, TICK_S)
+        pitch, yaw, pitch_rate, yaw_rate = self._rk4(
+            self._model, *self.state, *self.outputs, TICK_S
+        )
         pitch, pitch_rate = rest_on_pitch_stop(pitch, pitch_rate)
         self.state = (pitch, yaw, pitch_rate, yaw_rate)

@@ -122,8 +122,9 @@ def test_answers_slower_than_the_retry_interval_are_still_taken(emulator, tmp_pa
 
 
 def test_freeze_trips_the_host_and_the_device_watchdog_zeroes_outputs(emulator, tmp_path, cli_env):
+    # heli's start-up (imports, the compiled law's load ~0.8 s) runs on the emulator's clock
     device = emulator(
-        "--freeze-at", "3.5", "--freeze-for", "0.15"
+        "--freeze-at", "4.5", "--freeze-for", "0.15"
     )  # > stale 50 and watchdog 100 ms
     done, target = run_serial(device.port, tmp_path, cli_env)
     assert_one_line_error(done, "stale data")
@@ -140,7 +141,7 @@ def test_freeze_trips_the_host_and_the_device_watchdog_zeroes_outputs(emulator, 
 
 
 def test_device_vanishing_mid_run(emulator, tmp_path, cli_env):
-    device = emulator("--vanish-at", "3.0")
+    device = emulator("--vanish-at", "4.0")  # after heli's start-up, as above
     done, target = run_serial(device.port, tmp_path, cli_env)
     assert_one_line_error(done, "vanished")
     assert done.returncode == 1

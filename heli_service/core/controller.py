@@ -1,9 +1,11 @@
 """Adaptive RBF-NN dynamic-surface controller with global prescribed performance (seed §3).
 
 Pure computation, no I/O: :meth:`AdaptiveController.step` takes one measurement and one
-reference sample and returns the control and the signals worth recording. The adaptive state
-(Ŵ, Ξ̂, τ, previous v, funnel clocks) lives in the controller object and is updated once per
-sample (explicit Euler for Ŵ and Ξ̂, exact discretisation for the τ filter).
+reference sample and returns the control and the signals worth recording. The law itself is
+one compiled kernel, :func:`heli_service.core.kernel.law_step` (its only copy); this module
+holds its typed parameters and outputs and the wrapper. The adaptive state (Ŵ, Ξ̂, τ,
+previous v, funnel clocks) is one float64 array the kernel updates once per sample (explicit
+Euler for Ŵ and Ξ̂, exact discretisation for the τ filter).
 
 Choices the seed leaves open (DESIGN §2), each a field of :class:`ControllerParams`:
 

@@ -1,7 +1,8 @@
 """Prescribed performance: the global law (seed §2.3, eqs. 21-34, typos corrected as in
 DESIGN §2) and the conventional baseline it is compared with (DESIGN §2).
 
-Scalar functions of one axis; times in s, errors in rad. The global funnel is
+Scalar functions of one axis (compiled: they live in :mod:`heli_service.core.kernel` and are
+named here, imported on first use); times in s, errors in rad. The global funnel is
 ``−I(ω) < e < I(ω)`` with ``I = ∞`` at the funnel's start, so any initial error is inside:
 that is the "global" property. ``vartheta`` (ϑ) has units of rad². The conventional funnel
 ``−ρ(t) < e < ρ(t)`` is finite from the start: an error outside ρ(0) cannot be started from.

@@ -555,6 +555,12 @@ def run_experiment(
         (a quanser run without a passed rig check: ``EventKind.RIG_CHECK``).
     """
     check_start(cfg)
+    if cfg.realtime:
+        # the law's kernel loads (or compiles) now, before the plant is opened and paced:
+        # at the first sample it would make the first deadlines late
+        from heli_service.core import kernel
+
+        kernel.compiled_law_step_at()
     control = control or RunControl()
     owns_driver = driver is None
     driver = driver or open_plant(cfg)

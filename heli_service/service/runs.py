@@ -182,6 +182,11 @@ class RunManager:
         self._threads: list[threading.Thread] = []
         self._stats: tuple[float, str, dict[str, float | int]] = (-math.inf, "", {})
         bound_heap()  # a long-lived process: run after run must not grow it (bench_memory.py)
+        from heli_service.core import kernel
+
+        # the law's kernels load (or compile) once with the service, not at each run's start
+        kernel.compiled_law_step_at()
+        kernel.compiled_closed_loop()
 
     # -- start --------------------------------------------------------------------------------
     def start(self, request: StartRequest) -> Started:
