@@ -249,7 +249,7 @@ class AdaptiveController:
             events, abort = control_events(values, t)
             return _make_output((*values[:17], events, abort))
         values[17:] = _QUIET
-        return _make_output(values)
+        return _new(ControlOutput, values)
 
     def step_at(
         self,
@@ -267,20 +267,23 @@ class AdaptiveController:
             step = self._step_at = self._kernel.compiled_law_step_at()
         step(self.law, self.state, reference, t, pitch, yaw, pitch_rate, yaw_rate)
         values = self._out.tolist()
-        ref = _make_ref(values[_REF:])
+        ref = _new(RefSample, values[_REF:])
         if values[_EVENT_PITCH] or values[_EVENT_YAW]:  # rare: a funnel event
             events, abort = control_events(values, t)
             return _make_output((*values[:17], events, abort)), ref
         values[17:] = _QUIET
-        return _make_output(values), ref
+        return _new(ControlOutput, values), ref
 
 
 #: the kernel's output slots (heli_service.core.kernel.O_EVENT, O_REF), checked there
 _EVENT_PITCH, _EVENT_YAW = 18, 21
 _QUIET = ((), False)  # no events, no abort
 _REF = 24
-_make_output = ControlOutput._make
-_make_ref = RefSample._make
+_new = tuple.__new__  # ControlOutput._make without its length check: the slots are fixed
+
+
+def _make_output(values) -> ControlOutput:
+    return _new(ControlOutput, values)
 
 
 def control_events(values: list[float], t: float) -> tuple[tuple[FunnelEvent, ...], bool]:
