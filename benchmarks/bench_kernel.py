@@ -159,9 +159,16 @@ def main(argv: list[str] | None = None) -> int:
     bare = np.concatenate([time_bare_kernel(ctrl, meas, refs, calls) for _ in range(reps)])
 
     with tempfile.TemporaryDirectory() as folder:
-        old = np.array(
-            step_in_subprocess(old_tree(Path(folder)), dict(os.environ), calls, reps, 20.0)
-        ).ravel()
+        try:
+            tree = old_tree(Path(folder))
+        except subprocess.CalledProcessError:  # history rewritten: no side-by-side figure
+            print(f"(commit {ORACLE_COMMIT} not found: the old step is not timed)")
+            tree = None
+        old = (
+            np.array(step_in_subprocess(tree, dict(os.environ), calls, reps, 20.0)).ravel()
+            if tree is not None
+            else np.array([np.nan])
+        )
     plain = np.array(
         step_in_subprocess(
             ROOT, {**os.environ, "NUMBA_DISABLE_JIT": "1"}, max(500, calls // 10), 1, 1.0
