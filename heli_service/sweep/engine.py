@@ -1,12 +1,11 @@
 """The one place a sweep runs a scenario: :func:`simulate` (the engine) and
 :func:`run_scenario` (a scenario's row of the results table).
 
-The engine today is :func:`heli_service.run.loop.run_experiment` with no taps, not paced (the
-very loop ``heli run`` uses, so a scenario and ``heli run`` with the same settings give the same
-samples). A compiled engine replaces the body of :func:`simulate` here and nowhere else
-(e.g. ``heli_service.run.offline.simulate(cfg)``); what it returns must carry what
-:func:`result_row` and the sweep's recording read: ``samples``, ``status``, ``metrics``,
-``outcome``, and for the worst runs a :class:`~heli_service.run.result.RunResult` whole.
+The engine is :func:`heli_service.run.offline.simulate`: the compiled closed loop, the very
+path an offline ``heli run`` takes, so a scenario and ``heli run`` with the same settings give
+the same samples. What it returns carries what :func:`result_row` and the sweep's recording
+read: ``samples``, ``status``, ``metrics``, ``outcome``, and for the worst runs a
+:class:`~heli_service.run.result.RunResult` whole.
 """
 
 from __future__ import annotations
@@ -25,9 +24,9 @@ from heli_service.sweep.spec import Value, scenario_config
 
 def simulate(cfg: Config) -> RunResult:
     """Run ``cfg`` (a sim plant, not real time) to its end: samples, events, status, metrics."""
-    from heli_service.run.loop import run_experiment
+    from heli_service.run.offline import simulate as in_kernel
 
-    return run_experiment(cfg)
+    return in_kernel(cfg)
 
 
 def result_row(result: RunResult) -> dict[str, Any]:
