@@ -9,7 +9,7 @@ Run from the project root::
 
 Prints:
 
-1. one ``heli run`` loop (``run_experiment``, the engine a scenario goes through today): loop
+1. one ``heli run`` loop (``run_experiment``: offline, the compiled closed loop a scenario goes through too): loop
    wall time per sample and samples per second, median of a few runs;
 2. the sweep of ``--scenarios`` random scenarios (x0 and plant mismatch) on all cores
    (a local process pool, as ``heli sweep`` runs it): scenario-samples per second over the
@@ -90,7 +90,7 @@ def main() -> None:
     samples, wall, busy = one_sweep(args.scenarios, args.duration, workers)
     sweep_s = wall / samples
     print(
-        f"engine: heli_service.sweep.engine.simulate (run_experiment); {workers} cores; "
+        f"engine: heli_service.sweep.engine.simulate (run.offline.simulate: the compiled closed loop); {workers} cores; "
         f"load average {load:.2f} at the start"
     )
     print(f"one heli run loop      : {loop_s * 1e6:8.2f} µs/sample  {1 / loop_s:12,.0f} samples/s")
