@@ -17,7 +17,9 @@ Prints:
 3. the ratio sweep / one loop (how much the cores buy), and the DESIGN §10 target
    (≤ 2 µs per scenario-sample) as PASS/MISS (information only: the exit status is 0 either way).
 
-A per-sample numpy loop is measured by ``benchmarks/bench_run.py`` (its naive controller).
+4. a plain per-sample numpy loop: bench_run.py's straightforward numpy transcription of the
+   same law (checked there to give the same v), stepped over a recorded paper run's
+   measurements (the law alone, no plant: a lower bound on such a loop's cost).
 """
 
 from __future__ import annotations
@@ -28,6 +30,8 @@ import statistics
 import tempfile
 import time
 from pathlib import Path
+
+from bench_run import NaiveController, naive_inputs, record_input, time_naive
 
 from heli_service import config
 from heli_service.run.schema import Variant
@@ -74,6 +78,15 @@ def one_sweep(scenarios: int, duration_s: float, workers: int) -> tuple[int, flo
     return samples, wall, sum(w for done in ran for w in done.wall_s)
 
 
+def numpy_loop(samples: int = 2000) -> float:
+    """Median wall time per sample [s] of the naive numpy law over a 2 s paper run."""
+    cfg = config.load(overrides={"run.duration_s": samples / 1000.0})
+    _, meas, refs = record_input(cfg)
+    ctrl = NaiveController(cfg.controller_params(), 1.0 / cfg.run.rate_hz)
+    times_ns = time_naive(ctrl, naive_inputs(meas, refs, samples), samples, warmup=200)
+    return float(statistics.median(times_ns)) * 1e-9
+
+
 def main() -> None:
     """Measure and print (see the module's docstring)."""
     parser = argparse.ArgumentParser(description=(__doc__ or "").splitlines()[0])
@@ -107,6 +120,11 @@ def main() -> None:
     )
     print(
         f"sweep / one loop       : {loop_s / sweep_s:8.2f} ×  (sweep / one scenario: {whole_s / sweep_s:.2f} ×)"
+    )
+    numpy_s = numpy_loop()
+    print(
+        f"plain numpy per-sample loop (the law alone): {numpy_s * 1e6:8.2f} µs/sample  "
+        f"{1 / numpy_s:12,.0f} samples/s; the sweep is {numpy_s / sweep_s:,.0f} × faster"
     )
     verdict = "PASS" if sweep_s * 1e6 <= TARGET_US else "MISS"
     print(f"target ≤ {TARGET_US:g} µs per scenario-sample: {verdict} ({sweep_s * 1e6:.2f} µs)")
