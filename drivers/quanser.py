@@ -447,8 +447,7 @@ class QuanserHILDriver:
 
         attempt = self._attempter(errors, gone)
 
-        self._enabled = self._enabled and not gone
-        if self._enabled and not self._expired():  # expired: the card tristated them
+        def disable_amplifier() -> None:
             n = len(self._enable)
             attempt(
                 "disabling the amplifier",
@@ -457,6 +456,10 @@ class QuanserHILDriver:
                 n,
                 np.zeros(n, dtype=np.int8),
             )
+
+        self._enabled = self._enabled and not gone
+        if self._enabled and not self._expired():  # expired: the card tristated them
+            disable_amplifier()
             self._enabled = False
         if self._task_running:
             attempt("stopping the encoder task", board.task_stop, self._task)
@@ -468,14 +471,7 @@ class QuanserHILDriver:
             # out of watchdog mode, the outputs accept writes again: make sure they are 0 V
             attempt("writing 0 V", board.write_analog, self._ao_channels, 2, self._zero_volts)
             if len(self._enable):  # tristated on expiry; written low again after the clear
-                n = len(self._enable)
-                attempt(
-                    "disabling the amplifier",
-                    board.write_digital,
-                    self._enable,
-                    n,
-                    np.zeros(n, dtype=np.int8),
-                )
+                disable_amplifier()
         return errors
 
     def _require_board(self) -> Any:
