@@ -234,10 +234,12 @@ def test_ctrl_c_keeps_finished_chunks_and_resume_completes_the_sweep(tmp_path, c
     import os
 
     out = tmp_path / "cut"
-    n = 16  # runs of one chunk each on one worker: the signal comes after the second
+    # runs of one chunk each on one worker: the signal comes after the second. 20 s runs in
+    # the compiled loop take ~30 ms each, so 120 of them leave the signal seconds to land
+    n = 120
     args = ["--vary", f"x0.yaw=-0.3:0.3:{n}", "--variants", "ppc", "--chunk", "1", "--workers", "1"]
     child = subprocess.Popen(
-        [heli_exe(), "sweep", *args, *SHORT, "--out", str(out)],
+        [heli_exe(), "sweep", *args, "--duration", "20", "--out", str(out)],
         cwd=tmp_path, env=cli_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         start_new_session=True,
     )  # fmt: skip
