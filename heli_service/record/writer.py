@@ -435,6 +435,13 @@ class StreamWriter:
         self.rec.send_recording_name(self.run_id)
         send_properties(self.rec, HELI_PROPERTIES, props)
         send_styles(self.rec)
+        # On disk before any row: a partial file cut short by a full disk is still a heli run
+        # (a fast offline run may otherwise reach its end before the first periodic flush).
+        try:
+            self.rec.flush(timeout_sec=5.0)
+            self.error = disk_cause(self.partial, nearly_full_bytes=1)
+        except Exception as exc:
+            self.error = write_cause(self.partial, exc)
 
     def rows(self, rows: np.ndarray) -> None:
         """Send a block of rows (a failure is kept and reported by :meth:`finish`)."""
