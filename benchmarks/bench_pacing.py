@@ -7,8 +7,9 @@ setting: lateness p50 / p99 / p99.9 / max, the share of samples written after th
 deadline (a deadline miss), and the CPU share the loop used (1.00 = a whole core: a busy
 process, which on a 2-vCPU VM beside another busy one gets ~100 ms stalls).
 
-This is what chose the defaults: ``run.spin_s`` (a short tail, not the period) and an
-opt-in ``run.realtime_priority``. ``--hog`` runs it beside ``python3 -c "while True: pass"``.
+This is what chose ``run.spin_s`` (a short tail, not the period); ``bench_bodies.py`` chose
+``run.realtime_priority``'s default (SCHED_FIFO 50 where allowed). ``--hog`` runs it beside
+``python3 -c "while True: pass"``.
 Run: ``.venv/bin/python benchmarks/bench_pacing.py [--seconds 10] [--hog] [--priority 50]``.
 Information only: it exits 0 whatever it measures.
 """

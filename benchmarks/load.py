@@ -18,7 +18,7 @@ def add_load_options(parser: argparse.ArgumentParser) -> None:
         "--priority",
         type=int,
         default=DEFAULT_REALTIME_PRIORITY,
-        help="run.realtime_priority, e.g. 50 (default: the config's, 0 = normal scheduling)",
+        help=f"run.realtime_priority (default {DEFAULT_REALTIME_PRIORITY}, the config's; 0 = normal scheduling)",
     )
 
 

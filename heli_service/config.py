@@ -390,7 +390,8 @@ class RunConfig(_Section):
     #: real time: 1-99 runs the loop's thread SCHED_FIFO at this priority with memory locked
     #: where the process may (root, or CAP_SYS_NICE and CAP_IPC_LOCK, or rtprio and memlock
     #: limits; elsewhere one line says so and the run goes on at normal priority); 0 = normal
-    #: scheduling. It helps when the machine has more runnable threads than cores (README)
+    #: scheduling, asked for nothing. It matters when the machine has more runnable threads
+    #: than cores (README, Real time on a small machine)
     realtime_priority: Annotated[int, Field(ge=0, le=99)] = DEFAULT_REALTIME_PRIORITY
     settle_s: NonNegative = 2.0  #: metrics are also reported from this time on
     #: the band of the ``settling_time_s`` metric: |e| ≤ this from then on [rad]

@@ -6,6 +6,7 @@ a Ctrl-C at a terminal does: the run must end with exit 0, a whole recording and
 
 from __future__ import annotations
 
+import gc
 import os
 import shutil
 import signal
@@ -18,7 +19,15 @@ from conftest import RELAXED, Emulator, Lines, free_ports, heli_exe
 
 from heli_service.record.readback import read_run
 from heli_service.record.viewer import rerun_executable
-from heli_service.run.realtime import LIBC, Pacer, realtime_thread
+from heli_service import config
+from heli_service.run.loop import run_experiment
+from heli_service.run.realtime import (
+    DEFAULT_REALTIME_PRIORITY,
+    LIBC,
+    Pacer,
+    frozen_heap,
+    realtime_thread,
+)
 
 PERIOD_S = 1e-3
 
@@ -55,22 +64,79 @@ def test_realtime_thread_sets_and_restores_slack_and_priority():
     assert (os.sched_getscheduler(0), _timer_slack_ns()) == before
 
 
+class _Cycle:
+    def __init__(self) -> None:
+        self.me = self
+
+
+def test_frozen_heap_collects_first_freezes_the_rest_and_gives_it_back():
+    import weakref
+
+    garbage = _Cycle()
+    gone = weakref.ref(garbage)
+    del garbage  # a reference cycle: only the cyclic collector frees it
+    assert gone() is not None and gc.get_freeze_count() == 0
+    with frozen_heap():
+        assert gone() is None, "the block starts with a full collection"
+        frozen = gc.get_freeze_count()
+        assert frozen > 10_000, frozen  # the loaded modules' objects, out of every full pass
+        started = time.perf_counter()
+        gc.collect()
+        inside = time.perf_counter() - started
+    assert gc.get_freeze_count() == 0  # given back: nothing is kept from the collector for good
+    started = time.perf_counter()
+    gc.collect()
+    outside = time.perf_counter() - started
+    print(f"full collection: {inside * 1e3:.2f} ms frozen, {outside * 1e3:.2f} ms not")
+    assert inside < outside
+
+
+def test_a_realtime_run_keeps_the_heap_frozen_and_gives_it_back():
+    seen: list[int] = []
+
+    class FreezeProbe:
+        def on_start(self, run) -> None: ...
+        def on_block(self, rows) -> None:
+            seen.append(gc.get_freeze_count())
+        def on_event(self, event) -> None: ...
+        def close(self, result) -> None: ...
+
+    cfg = config.load(
+        RELAXED, overrides={"run.duration_s": 0.3, "run.realtime": True, "run.realtime_priority": 0}
+    )
+    result = run_experiment(cfg, taps=[FreezeProbe()])
+    # blocks are handed every 200 samples in real time: the first mid-run, the last after it
+    assert len(result.samples) == 300 and len(seen) == 2, (result.status, seen)
+    assert seen[0] > 10_000, seen
+    assert gc.get_freeze_count() == 0
+
+
 @pytest.mark.skipif(shutil.which("setpriv") is None, reason="needs util-linux's setpriv")
-def test_a_refused_priority_is_one_note_and_the_run_goes_on(tmp_path):
+@pytest.mark.parametrize("asked", [None, 10], ids=["default", "explicit"])
+def test_a_refused_priority_is_one_note_and_the_run_goes_on(tmp_path, asked):
     """Without CAP_SYS_NICE / CAP_IPC_LOCK (setpriv drops every capability, also root's) the
-    kernel refuses SCHED_FIFO and mlockall: one line says so and the run completes."""
+    kernel refuses SCHED_FIFO and mlockall: one line says so and the run completes; the
+    default asks for DEFAULT_REALTIME_PRIORITY, an explicit 0 for nothing (and gets no note)."""
+    priority = ["--set", f"run.realtime_priority={asked}"] if asked is not None else []
+    command = ["setpriv", "--inh-caps=-all", "--bounding-set=-all", heli_exe(), "run",
+               "--realtime", "--duration", "1", "--no-record", "--config", str(RELAXED)]  # fmt: skip
     done = subprocess.run(
-        ["setpriv", "--inh-caps=-all", "--bounding-set=-all", heli_exe(), "run", "--realtime",
-         "--duration", "1", "--no-record", "--config", str(RELAXED),
-         "--set", "run.realtime_priority=10"],
-        capture_output=True, text=True, timeout=120, cwd=tmp_path,
-    )  # fmt: skip
+        command + priority, capture_output=True, text=True, timeout=120, cwd=tmp_path
+    )
     assert done.returncode == 0, done.stderr
     notes = [line for line in done.stderr.splitlines() if line.strip()]
     assert len(notes) == 1, done.stderr
-    assert notes[0].startswith("note: run.realtime_priority 10: refused SCHED_FIFO")
+    expected = DEFAULT_REALTIME_PRIORITY if asked is None else asked
+    assert notes[0].startswith(f"note: run.realtime_priority {expected}: refused SCHED_FIFO")
     assert "locked memory" in notes[0] and "the run goes on at normal priority" in notes[0]
+    assert "run.realtime_priority = 0 asks for neither" in notes[0]
     assert "1000 samples" in done.stdout
+
+    plain = subprocess.run(
+        command + ["--set", "run.realtime_priority=0"],
+        capture_output=True, text=True, timeout=120, cwd=tmp_path,
+    )  # fmt: skip
+    assert plain.returncode == 0 and plain.stderr.strip() == "", plain.stderr
 
 
 # -- signals -----------------------------------------------------------------------------------

@@ -42,7 +42,7 @@ def emulator(
         int,
         typer.Option(
             help="SCHED_FIFO priority 1-99 of the device loop where allowed, as "
-            "run.realtime_priority (0: normal scheduling, the default).",
+            "run.realtime_priority (0: normal scheduling).",
             min=0,
             max=99,
         ),

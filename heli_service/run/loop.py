@@ -30,7 +30,7 @@ from heli_service.core.reference import RefSample
 from heli_service.errors import DriverError, Infeasible, SafetyTrip
 from heli_service.run import offline
 from heli_service.run.plant import open_plant
-from heli_service.run.realtime import Pacer, realtime_thread
+from heli_service.run.realtime import Pacer, frozen_heap, realtime_thread
 from heli_service.run.result import (
     Event,
     RunInfo,
@@ -250,6 +250,7 @@ def _paced(cfg: Config, events: EventLog, notice: Callable[[str], None] | None) 
             # by default); 100 µs bounds that stall at a fraction of a period.
             sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
             stack.callback(sys.setswitchinterval, switch_interval)
+            stack.enter_context(frozen_heap())
             note = stack.enter_context(realtime_thread(cfg.run.realtime_priority))
             if note:
                 events.emit(0, 0.0, EventKind.REALTIME, note)

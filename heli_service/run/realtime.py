@@ -10,6 +10,7 @@ always, SCHED_FIFO and locked memory when asked for and allowed).
 from __future__ import annotations
 
 import ctypes
+import gc
 import os
 import sys
 import time
@@ -30,9 +31,12 @@ def _load_libc():
         return None
 
 
-#: SCHED_FIFO priority of real-time loops (the control loop, the device emulator) by default:
-#: 0, opt-in. On a rig PC 50 is the usual choice (mid-range, below the kernel's own threads).
-DEFAULT_REALTIME_PRIORITY = 0
+#: SCHED_FIFO priority real-time loops (the control loop, the device emulator) ask for by
+#: default: 50, mid-range and below the kernel's own threads, as ros2_control asks. Granted
+#: where the process may; elsewhere one line says so and the loop runs at normal priority.
+#: Measured (benchmarks/bench_bodies.py): it is what keeps a burst of request bodies, the
+#: service's Zenoh threads and the recorder from costing the loop deadlines on 2 cores.
+DEFAULT_REALTIME_PRIORITY = 50
 
 #: libc (Linux only, else None): ``prctl`` and ``mlockall`` are not in the os module.
 LIBC = _load_libc()
@@ -95,6 +99,7 @@ def realtime_thread(priority: int = 0) -> Iterator[str]:
         f"run.realtime_priority {priority}: refused {' and '.join(refused)}; needs root, "
         "CAP_SYS_NICE and CAP_IPC_LOCK, or rtprio and memlock limits (README, Real time); "
         "the run goes on " + ("at normal priority" if not fifo else "with SCHED_FIFO only")
+        + " (run.realtime_priority = 0 asks for neither)"
         if refused
         else ""
     )
@@ -107,6 +112,25 @@ def realtime_thread(priority: int = 0) -> Iterator[str]:
             os.sched_setscheduler(0, policy, param)
         if slack > 0 and LIBC is not None:
             LIBC.prctl(_PR_SET_TIMERSLACK, slack, 0, 0, 0)
+
+
+@contextmanager
+def frozen_heap() -> Iterator[None]:
+    """Keep the cyclic garbage collector's full passes short for the duration of the block.
+
+    A process with numba, rerun, zenoh and pydantic loaded tracks ~150 000 objects; a full
+    (generation 2) collection walks them all, 20-60 ms here, on whichever thread allocated
+    last: mid-run that is tens of missed deadlines, and a command thread parsing a burst of
+    bodies makes one likely. So: collect once before the run (outside its deadlines), move
+    what survives to the permanent generation (``gc.freeze``), and give it back to the
+    collector after the run (``gc.unfreeze``) so that nothing of it is kept for good.
+    """
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
 
 
 _M_MMAP_THRESHOLD = -3  #: mallopt parameter (malloc.h)
