@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -305,3 +306,35 @@ def test_bad_variant_and_u_max_options(args, needle, tmp_path, cli_env):
     assert_one_line_error(done, needle)
     assert done.returncode == 2
     assert not (tmp_path / "recordings").exists() or not any((tmp_path / "recordings").iterdir())
+
+
+@pytest.mark.parametrize(
+    "argv, not_loaded",
+    [
+        (["--help"], ("rerun", "numba", "scipy", "matplotlib", "zenoh", "dask")),
+        (["run", "--duration", "1", "--no-record"], ("rerun", "matplotlib", "zenoh", "dask")),
+        (["cmd", "status", "--timeout", "0.1"], ("rerun", "numba", "matplotlib", "dask")),
+    ],
+    ids=["help", "run-no-record", "cmd"],
+)
+def test_a_command_loads_only_the_libraries_it_uses(argv, not_loaded, tmp_path):
+    """Start-up stays short: rerun (~0.35 s), numba (~0.25 s + ~0.5 s at its first dispatch)
+    and the rest load where a command uses them, not with the CLI (bench_startup.py)."""
+    probe = (
+        "import runpy, sys\n"
+        "sys.argv = ['heli', *sys.argv[1:]]\n"
+        "try:\n"
+        "    runpy.run_module('heli_service.cli.app', run_name='__main__')\n"
+        "except SystemExit:\n"
+        "    pass\n"
+        "print('LOADED', *sorted(m for m in sys.modules if '.' not in m), file=sys.stderr)\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe, *argv], capture_output=True, text=True, timeout=120,
+        cwd=tmp_path,
+    )  # fmt: skip
+    lines = [line for line in done.stderr.splitlines() if line.startswith("LOADED")]
+    assert lines, done.stderr
+    loaded = set(lines[-1].split()[1:])
+    assert "typer" in loaded  # the probe saw the CLI run
+    assert loaded.isdisjoint(not_loaded), sorted(loaded & set(not_loaded))

@@ -73,8 +73,6 @@ def execute(
     A quanser run whose rig and config (``config_file``) have no passed ``heli rig check``
     says so in one loud line and in its events.
     """
-    from heli_service.record.writer import Recorder
-
     warnings: list[tuple[EventKind, str]] = []
     if cfg.plant.kind is PlantKind.QUANSER:
         from drivers.quanser import require_gains
@@ -88,6 +86,8 @@ def execute(
     info = new_run_info(cfg, cfg.plant.kind)
     taps = []
     if recording and cfg.recording.enabled:
+        from heli_service.record.writer import Recorder  # rerun: ~0.35 s, only to record
+
         if record is None:
             folder = Path(cfg.recording.dir)
             folder.mkdir(parents=True, exist_ok=True)

@@ -21,13 +21,16 @@ import json
 import os
 from enum import StrEnum
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from heli_service.errors import RecordingError
-from heli_service.record.readback import RecordedRun
 from heli_service.run.result import json_safe
 from heli_service.run.schema import NAMES
+
+if TYPE_CHECKING:  # readback loads rerun (~0.35 s): not for `heli --help`
+    from heli_service.record.readback import RecordedRun
 
 #: The metadata keys of a Parquet export (JSON text each).
 PARQUET_METADATA = ("heli.events", "heli.config", "heli.properties", "heli.result")
