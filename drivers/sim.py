@@ -71,7 +71,7 @@ class SimPlant:
 
         self.params = params
         self._model = kernel.model_array(params)
-        self._rk4 = kernel.rk4_step
+        self._rk4 = kernel.compiled_rk4_step()
         self.realism = realism or Realism()
         if self.realism.mechanical_stop and x0[0] < PITCH_REST_RAD:
             raise ConfigError(

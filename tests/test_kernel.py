@@ -7,6 +7,7 @@ reproduce every output of every sample from the same inputs, and the same closed
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -151,3 +152,20 @@ def test_compiling_is_said_once_and_the_cache_is_used(tmp_path):
     assert second.returncode == 0, second.stderr
     assert "compiling" not in second.stderr
     assert any((tmp_path / "cache").rglob("*.nbi"))  # numba's cache index files
+
+
+def test_a_realtime_run_that_compiles_does_it_before_its_first_deadline(tmp_path):
+    """A fresh cache and a real-time run: every kernel the run steps (the law, the simulated
+    plant's RK4) compiles before the loop is paced. Compiling the plant's step at its first
+    call took ~1 s inside the deadlines and tripped the run on its miss budget."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    env.pop("NUMBA_DISABLE_JIT", None)
+    done = heli(
+        "run", "--realtime", "--duration", "0.5", "--no-record", "--json",
+        cwd=tmp_path, env=env, timeout=600,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "compiling the control law (once)" in done.stderr
+    result = json.loads(done.stdout)
+    assert result["status"] == "completed" and result["samples"] == 500, result
+    assert result["deadline_misses"] < 20, result  # one ~1 s stall would be hundreds

@@ -750,6 +750,18 @@ def compiled_law_step_at():
     return compiled("law_step_at", _warm_law_step_at, entry_point=True)
 
 
+def _warm_rk4_step() -> tuple:
+    from heli_service.core.model import HeliParams
+
+    return (model_array(HeliParams()), 0.1, 0.1, 0.0, 0.0, 1.0, 1.0, 1e-3)
+
+
+def compiled_rk4_step():
+    """:func:`rk4_step`, ready for a simulated plant stepped from Python (compiled or loaded
+    once, when the plant is made: not at its first step, inside a real-time run's deadlines)."""
+    return compiled("rk4_step", _warm_rk4_step)
+
+
 JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
 
 
