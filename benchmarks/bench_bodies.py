@@ -16,7 +16,8 @@ it runs at ``--sender-nice`` 19 (every thread of this process) and what is measu
 service does with the bodies; ``--sender-nice 0`` measures the sender's CPU competing too. Prints, for each run, its deadline misses
 (lateness + compute over the period) over the whole run and within the burst's window (the
 same window of the quiet run), the worst lateness in that window, and how the burst was
-answered (ok / refused, how long it took).
+answered (ok / refused, how long it took); then the sums over the pairs, and the background:
+the quiet runs' miss rate over their whole length, times the windows' length.
 
 Run: ``.venv/bin/python benchmarks/bench_bodies.py [--duration 10] [--hog] [--priority 50]``.
 Information only: the script exits 0 whatever it measures.
@@ -171,6 +172,7 @@ def main() -> None:
                 for _ in range(args.pairs)
             ]
         in_window = {"quiet": [], "burst": []}
+        quiet_misses, quiet_s, windows_s = 0, 0.0, 0.0
         for i, (quiet, loud) in enumerate(pairs, 1):
             window = loud["window"]
             t0, t1 = window[0] - 0.05, window[1] + 0.05  # the burst's, and the same when quiet
@@ -180,6 +182,10 @@ def main() -> None:
                 n = len(run.samples)
                 inside, worst, compute = misses_in(run, t0, t1, 1.0 / run.config.run.rate_hz)
                 in_window[name].append(inside)
+                if name == "quiet":
+                    quiet_misses += last["deadline_misses"]
+                    quiet_s += n / run.config.run.rate_hz
+                    windows_s += t1 - t0
                 late = run.column("lateness_s") * 1e6
                 print(
                     f"  pair {i} {name}: {last['status']}, {n} samples, deadline misses "
@@ -199,6 +205,14 @@ def main() -> None:
             f"misses within the burst's window, summed over {args.pairs} pairs: quiet {quiet_sum} "
             f"{in_window['quiet']}, burst {burst_sum} {in_window['burst']}: "
             f"{burst_sum - quiet_sum:+d} with the burst"
+        )
+        # the background: what the quiet runs miss anywhere, at the windows' length (a burst
+        # window's count within it is no evidence of the burst)
+        rate = quiet_misses / quiet_s if quiet_s else 0.0
+        print(
+            f"background: the quiet runs missed {quiet_misses} in {quiet_s:.0f} s "
+            f"({rate:.2f}/s), {rate * windows_s:.1f} expected in windows of {windows_s:.1f} s "
+            f"in all, against {burst_sum} in the burst windows"
         )
 
 
