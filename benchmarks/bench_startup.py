@@ -31,15 +31,15 @@ ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("rerun", "numba", "scipy", "matplotlib", "zenoh", "dask")
 
 #: runs the CLI in this process, then says which heavy modules it had imported (stderr)
-PROBE = """
+PROBE = f"""
 import sys, runpy
 sys.argv = ["heli", *sys.argv[1:]]
 try:
     runpy.run_module("heli_service.cli.app", run_name="__main__")
 except SystemExit:
     pass
-print("LOADED " + " ".join(m for m in %r if m in sys.modules), file=sys.stderr)
-""" % (HEAVY,)
+print("LOADED " + " ".join(m for m in {HEAVY!r} if m in sys.modules), file=sys.stderr)
+"""
 
 
 def commands(folder: Path) -> dict[str, list[str]]:
@@ -49,7 +49,13 @@ def commands(folder: Path) -> dict[str, list[str]]:
         "heli run --help": ["run", "--help"],
         "heli cmd status (no service)": ["cmd", "status", "--timeout", "0.1"],
         "heli run --duration 20 --no-record": ["run", "--duration", "20", "--no-record"],
-        "heli run --duration 20 (recorded)": ["run", "--duration", "20", "--record", str(recording)],
+        "heli run --duration 20 (recorded)": [
+            "run",
+            "--duration",
+            "20",
+            "--record",
+            str(recording),
+        ],
         "heli report (that recording)": ["report", str(recording)],
     }
 

@@ -17,9 +17,9 @@ from pathlib import Path
 import pytest
 from conftest import RELAXED, Emulator, Lines, free_ports, heli_exe
 
+from heli_service import config
 from heli_service.record.readback import read_run
 from heli_service.record.viewer import rerun_executable
-from heli_service import config
 from heli_service.run.loop import run_experiment
 from heli_service.run.realtime import (
     DEFAULT_REALTIME_PRIORITY,
@@ -98,6 +98,7 @@ def test_a_realtime_run_keeps_the_heap_frozen_and_gives_it_back():
         def on_start(self, run) -> None: ...
         def on_block(self, rows) -> None:
             seen.append(gc.get_freeze_count())
+
         def on_event(self, event) -> None: ...
         def close(self, result) -> None: ...
 

@@ -98,7 +98,8 @@ def realtime_thread(priority: int = 0) -> Iterator[str]:
     note = (
         f"run.realtime_priority {priority}: refused {' and '.join(refused)}; needs root, "
         "CAP_SYS_NICE and CAP_IPC_LOCK, or rtprio and memlock limits (README, Real time); "
-        "the run goes on " + ("at normal priority" if not fifo else "with SCHED_FIFO only")
+        "the run goes on "
+        + ("at normal priority" if not fifo else "with SCHED_FIFO only")
         + " (run.realtime_priority = 0 asks for neither)"
         if refused
         else ""
