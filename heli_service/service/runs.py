@@ -103,6 +103,10 @@ class RigState:
 #: last 8192 samples) holds the GIL ~0.6 ms, and a burst of status queries must not cost that
 #: each (benchmarks/bench_bodies.py)
 STATUS_STATS_AGE_S = 0.25
+#: ... and is done where that much fits in the loop's sleep before its next deadline [s]: the
+#: command thread's slot (server.COMMAND_WORK_S, 0.4 ms) is too short for it, and a status
+#: burst made every fourth of them run across a sample (its compute stretched to 0.3-0.8 ms)
+STATUS_STATS_WORK_S = 0.8e-3
 
 
 def base_overrides(request: StartRequest) -> dict[str, Any]:
@@ -386,16 +390,17 @@ class RunManager:
                 run.config.run.duration_s,
                 str(run.recording),
                 run.operator,
-                self._recent_loop_stats(run.run_id) if run.launched else {},
+                self._recent_loop_stats(run.run_id, control) if run.launched else {},
             ),
         )
 
-    def _recent_loop_stats(self, run_id: str) -> dict[str, float | int]:
+    def _recent_loop_stats(self, run_id: str, control: RunControl) -> dict[str, float | int]:
         """The run's loop statistics, computed at most every STATUS_STATS_AGE_S (none yet:
-        computed again, it is cheap and the first samples are coming)."""
+        computed again, it is cheap and the first samples are coming), between two samples."""
         at, of, stats = self._stats
         now = time.monotonic()
         if of != run_id or now - at >= STATUS_STATS_AGE_S or not stats.get("samples"):
+            control.wait_between_samples(STATUS_STATS_WORK_S)
             stats = dict(self._loop_stats())
             self._stats = (now, run_id, stats)
         return dict(stats)
