@@ -12,6 +12,7 @@ from conftest import assert_one_line_error, heli, heli_exe
 from typer.testing import CliRunner
 
 from heli_service.cli.app import app
+from heli_service.record.readback import read_run
 
 runner = CliRunner()
 
@@ -314,8 +315,13 @@ def test_bad_variant_and_u_max_options(args, needle, tmp_path, cli_env):
         (["--help"], ("rerun", "numba", "scipy", "matplotlib", "zenoh", "dask")),
         (["run", "--duration", "1", "--no-record"], ("rerun", "matplotlib", "zenoh", "dask")),
         (["cmd", "status", "--timeout", "0.1"], ("rerun", "numba", "matplotlib", "dask")),
+        # the recording is written by the recorder's own process: rerun loads there, not here
+        (
+            ["run", "--realtime", "--duration", "0.3", "--record", "x.rrd"],
+            ("rerun", "matplotlib", "zenoh", "dask"),
+        ),
     ],
-    ids=["help", "run-no-record", "cmd"],
+    ids=["help", "run-no-record", "cmd", "realtime-recorded"],
 )
 def test_a_command_loads_only_the_libraries_it_uses(argv, not_loaded, tmp_path):
     """Start-up stays short: rerun (~0.35 s), numba (~0.25 s + ~0.5 s at its first dispatch)
@@ -338,3 +344,5 @@ def test_a_command_loads_only_the_libraries_it_uses(argv, not_loaded, tmp_path):
     loaded = set(lines[-1].split()[1:])
     assert "typer" in loaded  # the probe saw the CLI run
     assert loaded.isdisjoint(not_loaded), sorted(loaded & set(not_loaded))
+    if "--record" in argv:  # and the recording was really written, by the child
+        assert read_run(tmp_path / "x.rrd").samples.shape[0] == 300

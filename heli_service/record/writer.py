@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import rerun as rr
 
 from heli_service.errors import RecordingError
 from heli_service.record.contract import (
@@ -48,6 +47,8 @@ from heli_service.run.result import Event, RunInfo, RunResult, json_safe
 from heli_service.run.schema import COLUMN, EventKind, Status
 
 if TYPE_CHECKING:  # the process module imports this one
+    import rerun as rr
+
     from heli_service.record.process import RecorderProcess
 
 
@@ -92,6 +93,8 @@ def check_writable(path: Path, option: str = "--record") -> None:
 
 def send_styles(rec: rr.RecordingStream, root: str = "", label: str = "", index: int = 0) -> None:
     """Name and colour every series once (static); in a comparison, names carry the label."""
+    import rerun as rr
+
     pitch_color, yaw_color = RUN_PALETTES[index % len(RUN_PALETTES)]
     recolor = {PITCH_COLOR: pitch_color, YAW_COLOR: yaw_color}
     for entity in ENTITIES.values():
@@ -106,6 +109,8 @@ def send_styles(rec: rr.RecordingStream, root: str = "", label: str = "", index:
 
 def send_rows(rec: rr.RecordingStream, rows: np.ndarray, root: str = "") -> None:
     """One ``send_columns`` per entity for a block of loop rows."""
+    import rerun as rr
+
     n = len(rows)
     if n == 0:
         return
@@ -124,6 +129,8 @@ def send_rows(rec: rr.RecordingStream, rows: np.ndarray, root: str = "") -> None
 
 def send_event(rec: rr.RecordingStream, event: Event, root: str = "") -> None:
     """One line of the event log at the event's own time; kind and data ride along typed."""
+    import rerun as rr
+
     rec.set_time(TIME_TIMELINE, duration=event.time_s)
     rec.set_time(STEP_TIMELINE, sequence=event.step)
     typed: dict[str, Any] = {
@@ -139,6 +146,8 @@ def send_event(rec: rr.RecordingStream, event: Event, root: str = "") -> None:
 
 def send_properties(rec: rr.RecordingStream, name: str, values: Mapping, root: str = "") -> None:
     """Recording properties ``name`` (of the run under ``root`` inside a comparison)."""
+    import rerun as rr
+
     rec.send_property(property_name(root, name), rr.AnyValues(**dict(values)))
 
 
@@ -161,6 +170,8 @@ def open_stream(
     recording_id: str, path: Path, blueprint=None, extra_sinks=()
 ) -> rr.RecordingStream:
     """A recording stream writing to ``path`` (and any extra sinks), as a RecordingError on failure."""
+    import rerun as rr  # ~0.35 s: not for a control process whose recorder is a child
+
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
     try:
         rec.set_sinks(rr.FileSink(str(path)), *extra_sinks, default_blueprint=blueprint)
@@ -428,6 +439,8 @@ class StreamWriter:
 
     def start(self, props: dict) -> None:
         """Open the file (and any live sinks) with the dashboard, name and ``heli`` properties."""
+        import rerun as rr
+
         from dashboards import single_run
 
         sinks = tuple(rr.GrpcSink(url) for url in self.stream_urls)
