@@ -450,11 +450,7 @@ class StreamWriter:
         send_styles(self.rec)
         # On disk before any row: a partial file cut short by a full disk is still a heli run
         # (a fast offline run may otherwise reach its end before the first periodic flush).
-        try:
-            self.rec.flush(timeout_sec=5.0)
-            self.error = disk_cause(self.partial, nearly_full_bytes=1)
-        except Exception as exc:
-            self.error = write_cause(self.partial, exc)
+        self._flush()
 
     def rows(self, rows: np.ndarray) -> None:
         """Send a block of rows (a failure is kept and reported by :meth:`finish`)."""
@@ -471,12 +467,21 @@ class StreamWriter:
             return  # the file cannot be written: each try would wait on rerun's flush
         try:
             send(rec, item)
-            if time.monotonic() - self._last_flush >= self.flush_interval_s:
-                rec.flush(timeout_sec=5.0)
-                self._last_flush = time.monotonic()
-                # rerun's file sink may give up on a full disk without the flush saying so
-                self.error = disk_cause(self.partial, nearly_full_bytes=1)
         except Exception as exc:  # reported at close (and by the recorder process at once)
+            self.error = write_cause(self.partial, exc)
+            return
+        if time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self._flush()
+
+    def _flush(self) -> None:
+        """Flush to the file; a failure is kept as the error (reported as :meth:`_guarded`'s)."""
+        assert self.rec is not None
+        try:
+            self.rec.flush(timeout_sec=5.0)
+            self._last_flush = time.monotonic()
+            # rerun's file sink may give up on a full disk without the flush saying so
+            self.error = disk_cause(self.partial, nearly_full_bytes=1)
+        except Exception as exc:
             self.error = write_cause(self.partial, exc)
 
     def finish(self, props: dict | None) -> str | None:

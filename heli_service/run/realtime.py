@@ -120,7 +120,7 @@ def frozen_heap() -> Iterator[None]:
     """Keep the cyclic garbage collector's full passes short for the duration of the block.
 
     A process with numba, rerun, zenoh and pydantic loaded tracks ~150 000 objects; a full
-    (generation 2) collection walks them all, 20-60 ms here, on whichever thread allocated
+    (generation 2) collection walks them all, 60-90 ms here, on whichever thread allocated
     last: mid-run that is tens of missed deadlines, and a command thread parsing a burst of
     bodies makes one likely. So: collect once before the run (outside its deadlines), move
     what survives to the permanent generation (``gc.freeze``), and give it back to the

@@ -77,8 +77,8 @@ def write_map(
         counts = {o: sum(1 for _, held in points if held is o) for o in Outcome}
         shown = ", ".join(f"{n} {o}" for o, n in counts.items() if n)
         if breached:
-            shown += f"\n{len(breached)} outside the original funnel"  # a line of its own:
-            # three panels side by side have no room for both on one
+            # a line of its own: three panels side by side have no room for both on one
+            shown += f"\n{len(breached)} outside the original funnel"
         ax.set_title(f"{variant}\n{shown}", fontsize=9)
         ax.set_xlabel(x_key, fontsize=9)
         if x_names:
