@@ -18,15 +18,9 @@ from typing import Any
 from heli_service.config import Config
 from heli_service.core.metrics import METRIC_NAMES
 from heli_service.core.model import AXES
+from heli_service.run.offline import simulate as simulate  # the engine: `heli run`'s own call
 from heli_service.run.result import RunResult
 from heli_service.sweep.spec import Value, scenario_config
-
-
-def simulate(cfg: Config) -> RunResult:
-    """Run ``cfg`` (a sim plant, not real time) to its end: samples, events, status, metrics."""
-    from heli_service.run.offline import simulate as in_kernel
-
-    return in_kernel(cfg)
 
 
 def result_row(result: RunResult) -> dict[str, Any]:
