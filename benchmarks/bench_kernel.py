@@ -121,6 +121,42 @@ def time_step_at(ctrl: AdaptiveController, meas, code: np.ndarray, n: int) -> np
     return out
 
 
+class _SampleTap:
+    """A tap with ``on_sample``: keeps an unpaced run on the per-sample loop (not the kernel)."""
+
+    def on_start(self, run) -> None: ...
+    def on_block(self, rows) -> None: ...
+    def on_event(self, event) -> None: ...
+    def close(self, result) -> None: ...
+    def on_sample(self, row) -> None: ...
+
+
+def time_in_loop(duration_s: float, realtime: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Per-call ns of ``step_at`` as the per-sample loop calls it (a timing shim around it
+    adds one Python call, ~0.1 µs), and the loop's compute per sample (read → write) [ns],
+    over one paper run of ``duration_s`` [s] paced to the wall clock (``realtime``) or not."""
+    from heli_service.run.loop import run_experiment
+
+    calls: list[int] = []
+    clock = time.perf_counter_ns
+    original = AdaptiveController.step_at
+
+    def timed(self, *args):
+        t0 = clock()
+        result = original(self, *args)
+        calls.append(clock() - t0)
+        return result
+
+    AdaptiveController.step_at = timed  # type: ignore[method-assign]
+    try:
+        cfg = config.load(overrides={"run.duration_s": duration_s, "run.realtime": realtime})
+        result = run_experiment(cfg, taps=[_SampleTap()])
+    finally:
+        AdaptiveController.step_at = original  # type: ignore[method-assign]
+    skip = min(200, len(calls) // 10)  # the first samples: warming up
+    return np.array(calls[skip:], dtype=float), result.column("compute_s")[skip:] * 1e9
+
+
 def time_offline_loop(cfg: config.Config, reps: int) -> list[float]:
     """Per-sample s of the whole closed loop in the kernel over a 20 s paper run."""
     from heli_service.run.plant import open_plant
@@ -175,6 +211,9 @@ def main(argv: list[str] | None = None) -> int:
         )
     ).ravel()
     loop = time_offline_loop(cfg, reps)
+    seconds = 3.0 if args.quick else 10.0
+    unpaced, unpaced_compute = time_in_loop(seconds, realtime=False)
+    paced, paced_compute = time_in_loop(seconds, realtime=True)
     with tempfile.TemporaryDirectory() as folder:
         runs = [timed_run(cfg, Path(folder), i) for i in range(reps)]
 
@@ -194,6 +233,15 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  ratios: old / compiled step {np.median(old) / np.median(wrapped):.1f}×, "
         f"uncompiled / compiled {np.median(plain) / np.median(wrapped):.0f}×"
+    )
+    print(f"\n[1b] the same step_at inside the per-sample loop ({seconds:g} s runs, sim plant)")
+    print(line("unpaced (heli run with a sample tap)", unpaced))
+    print(line("paced at 1 kHz (heli run --realtime)", paced))
+    print(line("  the loop's compute per sample, unpaced", unpaced_compute))
+    print(line("  the loop's compute per sample, paced", paced_compute))
+    print(
+        f"  ratio paced / replayed {np.median(paced) / np.median(at):.1f}× (a core that waited "
+        "between samples starts each one with cold caches)"
     )
     print("\n[3] whole offline closed loop in the kernel (law + RK4 plant), 20 s paper run")
     print("  per sample: " + fmt_dist(loop, "µs", 1e6, 3))

@@ -154,6 +154,27 @@ def test_compiling_is_said_once_and_the_cache_is_used(tmp_path):
     assert any((tmp_path / "cache").rglob("*.nbi"))  # numba's cache index files
 
 
+def test_setup_warms_every_kernel_so_no_first_command_compiles(tmp_path):
+    """scripts/setup ends with kernel.warm_all(): after it, on a fresh cache, neither an
+    offline nor a real-time run compiles (each loads the cache)."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    env.pop("NUMBA_DISABLE_JIT", None)
+    setup = (Path(__file__).parents[1] / "scripts" / "setup").read_text()
+    assert "kernel.warm_all()" in setup
+    warm = subprocess.run(
+        [sys.executable, "-c", "from heli_service.core import kernel; kernel.warm_all()"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert warm.returncode == 0 and "compiling the control law (once)" in warm.stderr
+    for args in (("--no-record",), ("--realtime", "--no-record")):
+        done = heli("run", "--duration", "0.05", *args, cwd=tmp_path, env=env, timeout=600)
+        assert done.returncode == 0, done.stderr
+        assert "compiling" not in done.stderr, args
+
+
 def test_a_realtime_run_that_compiles_does_it_before_its_first_deadline(tmp_path):
     """A fresh cache and a real-time run: every kernel the run steps (the law, the simulated
     plant's RK4) compiles before the loop is paced. Compiling the plant's step at its first
@@ -169,3 +190,20 @@ def test_a_realtime_run_that_compiles_does_it_before_its_first_deadline(tmp_path
     result = json.loads(done.stdout)
     assert result["status"] == "completed" and result["samples"] == 500, result
     assert result["deadline_misses"] < 20, result  # one ~1 s stall would be hundreds
+
+
+def test_a_step_returns_a_control_output_of_plain_floats_in_the_kernels_order():
+    """The kernel returns ControlOutput's fields as one tuple (out[0:17], no events, no
+    abort): their order is OUT_FIELDS', they are Python floats, and the slots agree."""
+    from heli_service.core import kernel
+    from heli_service.core.controller import ControlOutput
+
+    assert ControlOutput._fields[: kernel.O_ABORT] == kernel.OUT_FIELDS
+    cfg, _period, ctrl = _setup({}, 0.01)
+    code = cfg.reference.build().encoded()
+    out, ref = ctrl.step_at(0.0, 0.1, -0.2, 0.3, -0.4, code)
+    assert isinstance(out, ControlOutput) and isinstance(ref, RefSample)
+    assert all(type(value) is float for value in (*out[: kernel.O_ABORT], *ref))
+    assert out.events == () and out.abort is False
+    assert list(out[: kernel.O_ABORT]) == ctrl._out[: kernel.O_ABORT].tolist()
+    assert ref == cfg.reference.build().at(0.0)

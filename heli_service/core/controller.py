@@ -187,8 +187,8 @@ class AdaptiveController:
         self.period_s = period_s
         self.law = kernel.law_parameters(params, period_s)
         self._classic = params.classic_funnel()
-        self._step_at: Callable[..., None] | None = None
-        self._step: Callable[..., None] | None = (
+        self._step_at: Callable[..., tuple] | None = None
+        self._step: Callable[..., tuple] | None = (
             None  # compiled (or loaded) at the first step: a check needs no kernel
         )
         self.reset()
@@ -231,7 +231,7 @@ class AdaptiveController:
         step = self._step
         if step is None:
             step = self._step = self._kernel.compiled_law_step()
-        step(
+        control, event = step(
             self.law,
             self.state,
             t,
@@ -244,12 +244,9 @@ class AdaptiveController:
             ref.pitch_rate,
             ref.yaw_rate,
         )
-        values = self._out.tolist()
-        if values[_EVENT_PITCH] or values[_EVENT_YAW]:  # rare: a funnel event
-            events, abort = control_events(values, t)
-            return _make_output((*values[:17], events, abort))
-        values[17:] = _QUIET
-        return _new(ControlOutput, values)
+        if event:  # rare: a funnel event
+            return self._with_events(control, t)
+        return _new(ControlOutput, control)
 
     def step_at(
         self,
@@ -265,25 +262,21 @@ class AdaptiveController:
         step = self._step_at
         if step is None:
             step = self._step_at = self._kernel.compiled_law_step_at()
-        step(self.law, self.state, reference, t, pitch, yaw, pitch_rate, yaw_rate)
-        values = self._out.tolist()
-        ref = _new(RefSample, values[_REF:])
-        if values[_EVENT_PITCH] or values[_EVENT_YAW]:  # rare: a funnel event
-            events, abort = control_events(values, t)
-            return _make_output((*values[:17], events, abort)), ref
-        values[17:] = _QUIET
-        return _new(ControlOutput, values), ref
+        control, event, ref = step(
+            self.law, self.state, reference, t, pitch, yaw, pitch_rate, yaw_rate
+        )
+        if event:  # rare: a funnel event
+            return self._with_events(control, t), _new(RefSample, ref)
+        return _new(ControlOutput, control), _new(RefSample, ref)
+
+    def _with_events(self, control: tuple, t: float) -> ControlOutput:
+        """The output of a step whose slots hold a funnel event, with its events and abort."""
+        events, abort = control_events(self._out.tolist(), t)
+        return _new(ControlOutput, (*control[:17], events, abort))
 
 
-#: the kernel's output slots (heli_service.core.kernel.O_EVENT, O_REF), checked there
-_EVENT_PITCH, _EVENT_YAW = 18, 21
-_QUIET = ((), False)  # no events, no abort
-_REF = 24
-_new = tuple.__new__  # ControlOutput._make without its length check: the slots are fixed
-
-
-def _make_output(values) -> ControlOutput:
-    return _new(ControlOutput, values)
+#: ControlOutput._make without its length check: the kernel returns exactly its fields
+_new = tuple.__new__
 
 
 def control_events(values: list[float], t: float) -> tuple[tuple[FunnelEvent, ...], bool]:

@@ -106,13 +106,10 @@ OUT_FIELDS = (
     "xi_hat_yaw",
 )
 O_ABORT = len(OUT_FIELDS)  # 1.0 when the abort policy asks for a safe stop
+assert O_ABORT == 17  # _returned boxes out[0:17], one by one
 #: per axis (pitch, yaw): action code (0: no event), Ψ (classic: ẽ) reached, error [rad]
 O_EVENT = O_ABORT + 1
-#: the reference sample a :func:`law_step_at` evaluated: pitch, yaw, rates, accelerations
-O_REF = O_EVENT + 6
-OUT_WIDTH = O_REF + 6
-# AdaptiveController.step reads these slots directly
-assert (O_EVENT, O_EVENT + 3, O_EVENT + 6) == (18, 21, 24)
+OUT_WIDTH = O_EVENT + 6
 
 jit = numba.njit(cache=True)
 
@@ -484,10 +481,11 @@ def law_step(
     ref_yaw: float,
     ref_pitch_rate: float,
     ref_yaw_rate: float,
-) -> None:
+) -> tuple:
     """One sample of the law at ``t`` [s since run start] for the measurement (rad, rad/s)
     and the reference (rad, rad/s): updates ``state`` in place (Ŵ, Ξ̂, τ, v⁻, the funnel
-    clocks) and writes the outputs into its output slots (:data:`OUT_FIELDS`, abort, events).
+    clocks), writes the outputs into its output slots (:data:`OUT_FIELDS`, abort, events) and
+    returns them as :func:`_returned` does.
     """
     nodes = int(law[L_NODES])
     model = law[LAW_WIDTH : LAW_WIDTH + MODEL_WIDTH]
@@ -613,6 +611,19 @@ def law_step(
     out[O_EVENT + 3] = act_y
     out[O_EVENT + 4] = reached_y
     out[O_EVENT + 5] = e_y
+    return _returned(out)
+
+
+@jit
+def _returned(out: np.ndarray):
+    """A step's outputs as it returns them: ControlOutput's fields with no events and no
+    abort (a tuple numba boxes in one go, ~0.4 µs less than ``out.tolist()`` and rebuilding
+    it), and whether the slots hold a funnel event (then the caller reads them)."""
+    control = (
+        out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8],
+        out[9], out[10], out[11], out[12], out[13], out[14], out[15], out[16], (), False,
+    )  # fmt: skip
+    return control, out[O_EVENT] != 0.0 or out[O_EVENT + 3] != 0.0
 
 
 # -- the arrays the kernels take, from the typed parameters (plain Python) ----------------------
@@ -775,20 +786,14 @@ def law_step_at(
     yaw: float,
     pitch_rate: float,
     yaw_rate: float,
-) -> None:
+) -> tuple:
     """:func:`law_step` at the reference encoded in ``ref`` (:func:`reference_at`) at ``t``
-    [s], which it also writes into the output slots from :data:`O_REF`: the per-sample loop's
-    one kernel call per sample."""
-    rp, ry, rpr, ryr, rpa, rya = reference_at(ref, t)
-    law_step(law, state, t, pitch, yaw, pitch_rate, yaw_rate, rp, ry, rpr, ryr)
-    nodes = int(law[L_NODES])
-    out = state[STATE_WIDTH + 3 * nodes :]
-    out[O_REF] = rp
-    out[O_REF + 1] = ry
-    out[O_REF + 2] = rpr
-    out[O_REF + 3] = ryr
-    out[O_REF + 4] = rpa
-    out[O_REF + 5] = rya
+    [s]: the per-sample loop's one kernel call per sample. Returns law_step's two values and
+    that reference sample (pitch, yaw [rad], rates [rad/s], accelerations [rad/s²])."""
+    sample = reference_at(ref, t)
+    rp, ry, rpr, ryr, _, _ = sample
+    control, event = law_step(law, state, t, pitch, yaw, pitch_rate, yaw_rate, rp, ry, rpr, ryr)
+    return control, event, sample
 
 
 # -- the whole closed loop: the law and the ideal simulated plant ------------------------------
@@ -962,3 +967,14 @@ def _warm_closed_loop() -> tuple:
 def compiled_closed_loop():
     """:func:`closed_loop`, ready to call (compiled or loaded once)."""
     return compiled("closed_loop", _warm_closed_loop)
+
+
+def warm_all() -> float:
+    """Compile (or load from the cache) now every kernel a command steps: what
+    ``scripts/setup`` does after installing, so that the first ``heli run``, ``heli serve``
+    or ``heli sweep`` of a fresh clone loads them (~0.4 s) instead of compiling (~6 s).
+    Returns the seconds it took."""
+    started = time.perf_counter()
+    for ready in (compiled_closed_loop, compiled_law_step_at, compiled_law_step, compiled_rk4_step):
+        ready()
+    return time.perf_counter() - started
