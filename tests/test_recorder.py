@@ -285,3 +285,38 @@ def test_a_run_that_did_not_end_well_is_named_and_reported_so(tmp_path, cli_env)
     assert read_run(marked).result["status"] == "tripped"
     report = heli("report", str(marked), cwd=tmp_path, env=cli_env)
     assert report.returncode == 0 and "the run tripped" in report.stdout, report.stdout
+
+
+def _maps_rerun(pid: int) -> bool:
+    try:
+        return "rerun_bindings" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+def test_the_recorder_process_loads_rerun_before_its_run_starts(tmp_path):
+    """A real-time run's Recorder starts its process when it is made, so that the ~0.9 s of
+    loading rerun overlaps the run's own start-up (the plant, the kernels); it makes no file
+    until the run starts, and a run that never starts ends it (``discard``)."""
+    from heli_service.config import load
+    from heli_service.errors import HeliError
+    from heli_service.record.writer import Recorder
+    from heli_service.run.loop import run_experiment
+
+    waiting = Recorder(tmp_path / "never.rrd", background=True)
+    pid = waiting._spawned.pid
+    deadline = time.monotonic() + 30.0
+    while not _maps_rerun(pid) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert _maps_rerun(pid), "the recorder process did not load rerun on its own"
+    assert waiting._spawned.poll() is None and list(tmp_path.iterdir()) == []
+    waiting.discard()
+    assert not Path(f"/proc/{pid}").exists() and list(tmp_path.iterdir()) == []
+
+    # a run refused before its start (no such serial port) lets its recorder's process go
+    cfg = load(overrides={"plant.kind": "serial", "plant.serial.port": str(tmp_path / "none")})
+    refused = Recorder(tmp_path / "refused.rrd", background=True)
+    pid = refused._spawned.pid
+    with pytest.raises(HeliError, match="none"):
+        run_experiment(cfg, taps=[refused])
+    assert not Path(f"/proc/{pid}").exists() and list(tmp_path.iterdir()) == []

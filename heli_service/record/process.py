@@ -55,6 +55,7 @@ class RecorderProcess:
         flush_interval_s: float,
         props,
         stall_s: float = 2.0,
+        proc: subprocess.Popen | None = None,
     ) -> None:
         args = {
             "run_id": run_id,
@@ -65,21 +66,17 @@ class RecorderProcess:
         }
         self.stall_s = stall_s
         self.partial = partial
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "heli_service.record.process", json.dumps(args)],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            # rerun's own log lines (e.g. one per failed write on a full disk) are not for the
-            # operator: the process reports its error as one line on stdout.
-            stderr=None if os.environ.get("HELI_DEBUG") else subprocess.DEVNULL,
-            # Its own process group: a Ctrl-C at the terminal (or a signal to the run's group)
-            # goes to the run, which decides how it ends and then closes the recording.
-            process_group=0,
-        )
+        self.proc = proc or self.spawn()
         assert self.proc.stdin is not None and self.proc.stdout is not None
         line = ""
-        if select.select([self.proc.stdout], [], [], START_TIMEOUT_S)[0]:
-            line = self.proc.stdout.readline().decode(errors="replace").strip()
+        try:
+            self.proc.stdin.write(json.dumps(args).encode() + b"\n")
+            self.proc.stdin.flush()
+        except OSError:  # it died while starting: said below, as any start that failed
+            pass
+        else:
+            if select.select([self.proc.stdout], [], [], START_TIMEOUT_S)[0]:
+                line = self.proc.stdout.readline().decode(errors="replace").strip()
         if line != "ready":
             self.proc.kill()
             self.proc.wait()
@@ -97,6 +94,23 @@ class RecorderProcess:
         self._error: str | None = None
         self._feeder = threading.Thread(target=self._feed, name="heli-recorder-feed", daemon=True)
         self._feeder.start()
+
+    @staticmethod
+    def spawn() -> subprocess.Popen:
+        """Start a recorder process, which loads rerun (~0.9 s) and then waits for its run's
+        arguments: started when a run's recorder is made, it comes up while the run opens its
+        plant and loads its kernels. Closing its stdin unused ends it, with no file."""
+        return subprocess.Popen(
+            [sys.executable, "-m", "heli_service.record.process"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            # rerun's own log lines (e.g. one per failed write on a full disk) are not for the
+            # operator: the process reports its error as one line on stdout.
+            stderr=None if os.environ.get("HELI_DEBUG") else subprocess.DEVNULL,
+            # Its own process group: a Ctrl-C at the terminal (or a signal to the run's group)
+            # goes to the run, which decides how it ends and then closes the recording.
+            process_group=0,
+        )
 
     def rows(self, rows: np.ndarray) -> None:
         """Hand a block of rows to the process."""
@@ -203,17 +217,26 @@ class RecorderProcess:
         self._queue.put(None)
 
 
-def _serve_stdin(args: dict) -> int:
-    """Body of the recorder process: write what stdin brings until "close" or end of file.
+def _serve_stdin() -> int:
+    """Body of the recorder process: load rerun, read the run's arguments (one JSON line),
+    then write what stdin brings until "close" or end of file.
 
     SIGINT and SIGTERM are ignored: the control process ends the run and then closes the
-    recording through stdin; if it dies, end of file closes the recording as it is.
+    recording through stdin; if it dies, end of file closes the recording as it is. End of
+    file before the arguments (the run never started) ends it with no file.
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     # Below the control loop when both want a core: the recorder only has to keep up on
     # average (its input waits in a pipe and a queue), the loop has a deadline every sample.
     os.nice(RECORDER_NICE)
+    import rerun  # noqa: F401  # the slow part of starting, done before the run needs us
+
+    stdin = sys.stdin.buffer
+    line = stdin.readline()
+    if not line:
+        return 0
+    args = json.loads(line)
     writer = StreamWriter(
         args["run_id"], Path(args["partial"]), args["stream_urls"], args["flush_interval_s"]
     )
@@ -225,7 +248,6 @@ def _serve_stdin(args: dict) -> int:
         os._exit(1)
     sys.stdout.write("ready\n")
     sys.stdout.flush()
-    stdin = sys.stdin.buffer
     while writer.error is None:
         head = stdin.read(5)
         if len(head) < 5:  # the control process is gone: keep what we have, no result
@@ -253,4 +275,4 @@ def _serve_stdin(args: dict) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(_serve_stdin(json.loads(sys.argv[1])))
+    sys.exit(_serve_stdin())

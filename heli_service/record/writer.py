@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import struct
+import subprocess
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -304,6 +305,12 @@ class Recorder:
         self._told: Event | None = None  #: the loss as told during the run
         self._last = (0, 0.0)  #: step and time of the last row handed over
         self._sink: StreamWriter | RecorderProcess | None = None
+        #: the recorder process, started now to load rerun while the run opens its plant
+        self._spawned: subprocess.Popen | None = None
+        if background:
+            from heli_service.record.process import RecorderProcess
+
+            self._spawned = RecorderProcess.spawn()
 
     # -- Tap interface ----------------------------------------------------------------------
     def on_start(self, run: RunInfo) -> None:
@@ -314,7 +321,10 @@ class Recorder:
         if self.background:
             from heli_service.record.process import RecorderProcess
 
-            self._sink = RecorderProcess(*spec, run_properties(run), stall_s=settings.stall_s)
+            proc, self._spawned = self._spawned, None
+            self._sink = RecorderProcess(
+                *spec, run_properties(run), stall_s=settings.stall_s, proc=proc
+            )
         else:
             self._sink = StreamWriter(*spec)
             self._sink.start(run_properties(run))
@@ -345,9 +355,20 @@ class Recorder:
         if self._sink is not None and self.loss is None:
             self._sink.event(event)
 
+    def discard(self) -> None:
+        """End the recorder process of a run that never started (it holds no file yet)."""
+        proc, self._spawned = self._spawned, None
+        if proc is not None:
+            proc.kill()
+            proc.wait()
+            for stream in (proc.stdin, proc.stdout):
+                if stream is not None:
+                    stream.close()
+
     def close(self, result: RunResult) -> None:
         """Store the outcome, close the file whole and name it; or say the recording was lost."""
         if self._sink is None:
+            self.discard()
             return
         if self.loss is None:
             error = self._finish(result_properties(result))

@@ -52,7 +52,9 @@ class Tap(Protocol):
 
     A tap may also define ``on_sample(row: tuple)``, called on the control thread with every
     finished row (telemetry); it must cost microseconds. ``on_block`` may return an event the
-    tap has to tell as it happens (a recorder that died); the loop logs it to every tap.
+    tap has to tell as it happens (a recorder that died); the loop logs it to every tap. A
+    tap that holds something before its run starts (a recorder's waiting process) defines
+    ``discard()``, called when the run will not start after all.
     """
 
     def on_start(self, run: RunInfo) -> None: ...
@@ -521,6 +523,14 @@ def _short(value: Any) -> str:
     return f"{value:.4g}" if isinstance(value, float) else str(value)
 
 
+def discard_taps(taps: Sequence[Tap]) -> None:
+    """Let go of the taps of a run that will not start (see :class:`Tap`'s ``discard``)."""
+    for tap in taps:
+        discard = getattr(tap, "discard", None)
+        if discard is not None:
+            discard()
+
+
 def run_experiment(
     cfg: Config,
     *,
@@ -555,21 +565,26 @@ def run_experiment(
         (kind, line) events the run starts with, which the caller has already told the user
         (a quanser run without a passed rig check: ``EventKind.RIG_CHECK``).
     """
-    check_start(cfg)
-    if cfg.realtime:
-        # the law's kernel loads (or compiles) now, before the plant is opened and paced:
-        # at the first sample it would make the first deadlines late
-        from heli_service.core import kernel
-
-        kernel.compiled_law_step_at()
-    control = control or RunControl()
     owns_driver = driver is None
-    driver = driver or open_plant(cfg)
+    try:
+        check_start(cfg)
+        if cfg.realtime:
+            # the law's kernel loads (or compiles) now, before the plant is opened and paced:
+            # at the first sample it would make the first deadlines late
+            from heli_service.core import kernel
+
+            kernel.compiled_law_step_at()
+        driver = driver or open_plant(cfg)
+    except BaseException:
+        discard_taps(taps)
+        raise
+    control = control or RunControl()
     info = info or new_run_info(cfg, driver.kind)
     try:
         for tap in taps:
             tap.on_start(info)
     except BaseException:  # e.g. the recording cannot start: release the plant untouched
+        discard_taps(taps)
         if owns_driver:
             driver.close()
         raise

@@ -20,7 +20,7 @@ from typing import Any, Protocol
 from drivers.base import Driver
 from heli_service.config import Config
 from heli_service.errors import HeliError
-from heli_service.run.loop import RunControl, Tap, run_experiment
+from heli_service.run.loop import RunControl, Tap, discard_taps, run_experiment
 from heli_service.run.plant import open_plant
 from heli_service.run.realtime import bound_heap, trim_heap
 from heli_service.run.result import Event, RunInfo, new_run_info, run_stopped
@@ -219,9 +219,11 @@ class RunManager:
         try:  # I/O, outside the lock: a serial handshake takes up to 2 s
             driver = self._open_plant(cfg)
         except HeliError as exc:
+            discard_taps(taps)
             self._release(run)
             raise _refused(exc) from None
         except BaseException:
+            discard_taps(taps)
             self._release(run)
             raise
         watch: OperatorWatch | None = None
@@ -232,6 +234,7 @@ class RunManager:
             if watch is not None:
                 watch.undeclare()
             driver.close()
+            discard_taps(taps)
             self._release(run)
             raise
         return Started(run.run_id, str(run.recording), cfg.run.duration_s)
