@@ -481,11 +481,10 @@ def law_step(
     ref_yaw: float,
     ref_pitch_rate: float,
     ref_yaw_rate: float,
-) -> tuple:
+) -> None:
     """One sample of the law at ``t`` [s since run start] for the measurement (rad, rad/s)
     and the reference (rad, rad/s): updates ``state`` in place (Ŵ, Ξ̂, τ, v⁻, the funnel
-    clocks), writes the outputs into its output slots (:data:`OUT_FIELDS`, abort, events) and
-    returns them as :func:`_returned` does.
+    clocks) and writes the outputs into its output slots (:data:`OUT_FIELDS`, abort, events).
     """
     nodes = int(law[L_NODES])
     model = law[LAW_WIDTH : LAW_WIDTH + MODEL_WIDTH]
@@ -611,14 +610,15 @@ def law_step(
     out[O_EVENT + 3] = act_y
     out[O_EVENT + 4] = reached_y
     out[O_EVENT + 5] = e_y
-    return _returned(out)
 
 
 @jit
-def _returned(out: np.ndarray):
-    """A step's outputs as it returns them: ControlOutput's fields with no events and no
-    abort (a tuple numba boxes in one go, ~0.4 µs less than ``out.tolist()`` and rebuilding
-    it), and whether the slots hold a funnel event (then the caller reads them)."""
+def _returned(state: np.ndarray, nodes: int):
+    """The last step's outputs as a step called from Python returns them: ControlOutput's
+    fields with no events and no abort (a tuple numba boxes in one go, ~0.4 µs less than
+    ``out.tolist()`` and rebuilding it), and whether the slots hold a funnel event (then the
+    caller reads them). The closed loop reads the slots instead."""
+    out = state[STATE_WIDTH + 3 * nodes :]
     control = (
         out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8],
         out[9], out[10], out[11], out[12], out[13], out[14], out[15], out[16], (), False,
@@ -744,8 +744,8 @@ def _warm_law_step() -> tuple:
 
 
 def compiled_law_step():
-    """:func:`law_step`, ready to call once per sample (compiled or loaded once)."""
-    return compiled("law_step", _warm_law_step, entry_point=True)
+    """:func:`law_sample`, ready to call once per sample (compiled or loaded once)."""
+    return compiled("law_sample", _warm_law_step, entry_point=True)
 
 
 def _warm_law_step_at() -> tuple:
@@ -777,6 +777,29 @@ JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
 
 
 @jit
+def law_sample(
+    law: np.ndarray,
+    state: np.ndarray,
+    t: float,
+    pitch: float,
+    yaw: float,
+    pitch_rate: float,
+    yaw_rate: float,
+    ref_pitch: float,
+    ref_yaw: float,
+    ref_pitch_rate: float,
+    ref_yaw_rate: float,
+) -> tuple:
+    """:func:`law_step` for a caller in Python (AdaptiveController.step): the same sample,
+    returning its outputs as :func:`_returned` does."""
+    law_step(
+        law, state, t, pitch, yaw, pitch_rate, yaw_rate,
+        ref_pitch, ref_yaw, ref_pitch_rate, ref_yaw_rate,
+    )  # fmt: skip
+    return _returned(state, int(law[L_NODES]))
+
+
+@jit
 def law_step_at(
     law: np.ndarray,
     state: np.ndarray,
@@ -788,11 +811,12 @@ def law_step_at(
     yaw_rate: float,
 ) -> tuple:
     """:func:`law_step` at the reference encoded in ``ref`` (:func:`reference_at`) at ``t``
-    [s]: the per-sample loop's one kernel call per sample. Returns law_step's two values and
-    that reference sample (pitch, yaw [rad], rates [rad/s], accelerations [rad/s²])."""
+    [s]: the per-sample loop's one kernel call per sample. Returns :func:`law_sample`'s two
+    values and that reference sample (pitch, yaw [rad], rates [rad/s], accelerations
+    [rad/s²])."""
     sample = reference_at(ref, t)
     rp, ry, rpr, ryr, _, _ = sample
-    control, event = law_step(law, state, t, pitch, yaw, pitch_rate, yaw_rate, rp, ry, rpr, ryr)
+    control, event = law_sample(law, state, t, pitch, yaw, pitch_rate, yaw_rate, rp, ry, rpr, ryr)
     return control, event, sample
 
 
