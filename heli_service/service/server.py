@@ -155,10 +155,22 @@ class Service:
         with open_session(conf, f"heli serve on {self.listen}") as session:
             telemetry = Telemetry(session, self.rig)
             manager = self._manager(session, telemetry)
+            # the queryables before the token: a client that sees the service alive asks it
+            # at once, and a query sent before they are declared gets no answer at all
+            queryables = tuple(
+                session.declare_queryable(key, zenoh.handlers.FifoChannel(depth))
+                for key, depth in (
+                    (cmd_key(self.rig, "*"), 64),
+                    (schema_key(self.rig), 16),
+                    (run_info_key(self.rig), 16),
+                )
+            )
             token = session.liveliness().declare_token(alive_key(self.rig))
             try:
-                self._answer(session, manager, telemetry)
+                self._answer(manager, telemetry, *queryables)
             finally:
+                for queryable in queryables:
+                    queryable.undeclare()
                 manager.close(self._reason)
                 manager.join()
                 for worker in self._workers:
@@ -180,56 +192,55 @@ class Service:
             log=self.log,
         )
 
-    def _answer(self, session: zenoh.Session, manager: RunManager, telemetry: Telemetry) -> None:
-        """Answer queries until shut down.
+    def _answer(
+        self,
+        manager: RunManager,
+        telemetry: Telemetry,
+        commands: zenoh.Queryable,
+        schemas: zenoh.Queryable,
+        infos: zenoh.Queryable,
+    ) -> None:
+        """Answer the queries of ``commands``, ``schemas`` and ``infos`` until shut down.
 
         Channels polled every POLL_S, not Python callbacks: a callback queryable made
         `heli serve` abort at exit now and then ("FATAL: exception not rethrown": Zenoh let
         go of the callback on its own thread while Python was finalising), and a thread
         blocked in recv() cannot be woken by undeclare ("Already borrowed").
         """
-        commands = session.declare_queryable(cmd_key(self.rig, "*"), zenoh.handlers.FifoChannel(64))
-        schemas = session.declare_queryable(schema_key(self.rig), zenoh.handlers.FifoChannel(16))
-        infos = session.declare_queryable(run_info_key(self.rig), zenoh.handlers.FifoChannel(16))
-        try:
-            self.ready.set()
-            while not self._shutdown.is_set():
-                busy = False
-                query = commands.try_recv()
-                if query is not None:
-                    busy = True
-                    manager.wait_between_samples(COMMAND_WORK_S)
-                    self._command(manager, query)
-                    self._shutdown.wait(COMMAND_GAP_S)
-                query = schemas.try_recv()
-                if query is not None:
-                    busy = True
-                    manager.wait_between_samples(COMMAND_WORK_S)
-                    with query:
+        self.ready.set()
+        while not self._shutdown.is_set():
+            busy = False
+            query = commands.try_recv()
+            if query is not None:
+                busy = True
+                manager.wait_between_samples(COMMAND_WORK_S)
+                self._command(manager, query)
+                self._shutdown.wait(COMMAND_GAP_S)
+            query = schemas.try_recv()
+            if query is not None:
+                busy = True
+                manager.wait_between_samples(COMMAND_WORK_S)
+                with query:
+                    query.reply(
+                        schema_key(self.rig),
+                        json.dumps(schema()),
+                        encoding=zenoh.Encoding.APPLICATION_JSON,
+                    )
+            query = infos.try_recv()
+            if query is not None:
+                busy = True
+                manager.wait_between_samples(COMMAND_WORK_S)
+                with query:
+                    if telemetry.run_info:
                         query.reply(
-                            schema_key(self.rig),
-                            json.dumps(schema()),
+                            run_info_key(self.rig),
+                            telemetry.run_info,
                             encoding=zenoh.Encoding.APPLICATION_JSON,
                         )
-                query = infos.try_recv()
-                if query is not None:
-                    busy = True
-                    manager.wait_between_samples(COMMAND_WORK_S)
-                    with query:
-                        if telemetry.run_info:
-                            query.reply(
-                                run_info_key(self.rig),
-                                telemetry.run_info,
-                                encoding=zenoh.Encoding.APPLICATION_JSON,
-                            )
-                        else:
-                            query.reply_err(error_body("no run yet"))
-                if not busy:
-                    self._shutdown.wait(POLL_S)
-        finally:
-            commands.undeclare()
-            schemas.undeclare()
-            infos.undeclare()
+                    else:
+                        query.reply_err(error_body("no run yet"))
+            if not busy:
+                self._shutdown.wait(POLL_S)
 
     def _command(self, manager: RunManager, query: zenoh.Query) -> None:
         """Reply to one command; ops that wait for I/O get a thread of their own."""
