@@ -128,14 +128,20 @@ def one_run(endpoint: str, s: zenoh.Session, args: argparse.Namespace, fire: boo
     return {"last": last["last_run"], "window": window, "burst": fired}
 
 
-def misses_in(run, t0: float, t1: float, period: float) -> tuple[int, float, float]:
-    """Deadline misses within [t0, t1] s, and there the worst lateness and compute [µs]."""
+def misses_in(run, t0: float, t1: float, period: float) -> tuple[list[str], int, float, float]:
+    """Deadline misses within [t0, t1] s (each: its time, lateness + compute), and there the
+    samples that used over half the period, the worst lateness and compute [µs]."""
     t = run.column("time_s")
     late = run.column("lateness_s")
     compute = run.column("compute_s")
     inside = (t >= t0) & (t <= t1)
-    misses = int((late[inside] + compute[inside] > period).sum())
-    return misses, float(late[inside].max() * 1e6), float(compute[inside].max() * 1e6)
+    missed = inside & (late + compute > period)
+    details = [
+        f"{t[i]:.3f} s ({late[i] * 1e6:.0f} + {compute[i] * 1e6:.0f} µs)"
+        for i in np.flatnonzero(missed)
+    ]
+    near = int((inside & (late + compute > period / 2)).sum())
+    return details, near, float(late[inside].max() * 1e6), float(compute[inside].max() * 1e6)
 
 
 def main() -> None:
@@ -171,7 +177,8 @@ def main() -> None:
                 (one_run(endpoint, s, args, False), one_run(endpoint, s, args, True))
                 for _ in range(args.pairs)
             ]
-        in_window = {"quiet": [], "burst": []}
+        in_window: dict[str, list[int]] = {"quiet": [], "burst": []}
+        near_window: dict[str, list[int]] = {"quiet": [], "burst": []}
         quiet_misses, quiet_s, windows_s = 0, 0.0, 0.0
         for i, (quiet, loud) in enumerate(pairs, 1):
             window = loud["window"]
@@ -180,8 +187,10 @@ def main() -> None:
                 last = out["last"]
                 run = read_run(last["recording"])
                 n = len(run.samples)
-                inside, worst, compute = misses_in(run, t0, t1, 1.0 / run.config.run.rate_hz)
+                missed, near, worst, compute = misses_in(run, t0, t1, 1.0 / run.config.run.rate_hz)
+                inside = len(missed)
                 in_window[name].append(inside)
+                near_window[name].append(near)
                 if name == "quiet":
                     quiet_misses += last["deadline_misses"]
                     quiet_s += n / run.config.run.rate_hz
@@ -190,9 +199,10 @@ def main() -> None:
                 print(
                     f"  pair {i} {name}: {last['status']}, {n} samples, deadline misses "
                     f"{last['deadline_misses']} ({last['deadline_misses'] / n:.2%}); in "
-                    f"[{t0:.2f}, {t1:.2f}] s: {inside} misses, lateness max {worst:.0f} µs, compute max "
+                    f"[{t0:.2f}, {t1:.2f}] s: {inside} misses, {near} over half a period, lateness max {worst:.0f} µs, compute max "
                     f"{compute:.0f} µs; "
                     f"run lateness p99 {np.percentile(late, 99):.0f} µs, max {late.max():.0f} µs"
+                    + (f"; missed at {', '.join(missed)}" if missed else "")
                 )
             fired = loud["burst"]
             print(
@@ -204,7 +214,9 @@ def main() -> None:
         print(
             f"misses within the burst's window, summed over {args.pairs} pairs: quiet {quiet_sum} "
             f"{in_window['quiet']}, burst {burst_sum} {in_window['burst']}: "
-            f"{burst_sum - quiet_sum:+d} with the burst"
+            f"{burst_sum - quiet_sum:+d} with the burst; samples over half a period there: quiet "
+            f"{sum(near_window['quiet'])} {near_window['quiet']}, burst {sum(near_window['burst'])} "
+            f"{near_window['burst']}"
         )
         # the background: what the quiet runs miss anywhere, at the windows' length (a burst
         # window's count within it is no evidence of the burst)

@@ -204,6 +204,33 @@ def test_a_reference_request_takes_effect_at_the_next_sample():
     assert changed.step == 200
 
 
+class SlowHold(Hold):
+    """A hold whose encoding takes ``slow_s``: a stand-in for a long reference's switch."""
+
+    slow_s = 3e-3
+
+    def encoded(self) -> np.ndarray:
+        time.sleep(self.slow_s)
+        return super().encoded()
+
+
+def test_a_reference_switch_is_done_after_the_write_and_its_time_is_counted():
+    """The switch (encoding, its event) falls in the sample's slack after the voltages are
+    written, never between a wake-up and the write; a slow one shows as the next sample's
+    lateness, not as a delay no column holds."""
+    control = RunControl()
+    tap = RecordingTap(
+        at_sample=lambda n, row: n == 200 and control.set_reference(SlowHold(0.1, -0.2))
+    )
+    cfg = sim_config(**{"run.realtime": True, "safety.deadline_miss_budget": 1000000})
+    result = run_experiment(cfg, taps=[tap], control=control)
+    late = result.column("lateness_s") + result.column("compute_s")
+    assert late[200] >= SlowHold.slow_s - 1e-3  # the first sample after the switch: late
+    assert result.column("pitch_ref")[200:].tolist() == [0.1] * 300
+    (changed,) = [e for e in result.events if e.kind is EventKind.REFERENCE]
+    assert changed.step == 200 and changed.time_s == result.column("time_s")[199]
+
+
 class FailingPlant(SimPlant):
     """The simulator, losing its link after ``fail_after`` reads (a driver fault)."""
 

@@ -25,6 +25,7 @@ from heli_service.run.realtime import (
     DEFAULT_REALTIME_PRIORITY,
     LIBC,
     Pacer,
+    fifo_priority,
     frozen_heap,
     realtime_thread,
 )
@@ -62,6 +63,27 @@ def test_realtime_thread_sets_and_restores_slack_and_priority():
         assert os.sched_getscheduler(0) == os.SCHED_FIFO
         assert os.sched_getparam(0).sched_priority == 10
     assert (os.sched_getscheduler(0), _timer_slack_ns()) == before
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="a Linux facility")
+def test_fifo_priority_holds_for_its_block_only_and_asks_nothing_below_1():
+    before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    with fifo_priority(0) as granted:
+        assert (
+            not granted
+            and (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
+        )
+    if os.geteuid() != 0:  # refused: the thread stays as it is
+        with fifo_priority(49) as granted:
+            assert not granted and os.sched_getscheduler(0) == before[0]
+        return
+    with fifo_priority(49) as granted:
+        assert granted
+        assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == (
+            os.SCHED_FIFO,
+            49,
+        )
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
 
 
 class _Cycle:

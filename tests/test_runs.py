@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import gc
 import json
+import os
 import threading
 import time
 import weakref
@@ -22,6 +23,7 @@ from heli_service import config
 from heli_service.config import ReferenceConfig
 from heli_service.run.loop import RunControl
 from heli_service.run.plant import open_plant
+from heli_service.run.realtime import DEFAULT_REALTIME_PRIORITY
 from heli_service.run.result import Event, RunInfo, RunResult
 from heli_service.run.safety import check_start, tighten_only
 from heli_service.run.schema import EventKind, PlantKind, Status
@@ -565,6 +567,35 @@ def test_a_burst_of_status_computes_the_loop_statistics_once(tmp_path):
         assert rig.manager.status().run.loop["samples"] == len(calls)  # fresh again
     finally:
         rig.close()
+
+
+def test_a_command_slot_waits_for_the_loops_sleep_and_runs_just_below_its_priority(rig):
+    """While a run is on, a command's work starts where it fits before the next deadline,
+    at SCHED_FIFO one below the loop's (where granted): a preempted GIL holder would make
+    the loop wait with it. Without a run the thread is left as it is."""
+    normal = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+    with rig.manager.command_slot(0.4e-3):
+        assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == normal
+    start(rig.manager, duration_s=10.0)
+    status = rig.wait_running()
+    assert status.run is not None
+    control = rig.manager._state.current.control
+    start_s, period = control.schedule
+    room: list[float] = []  # from each slot's start to the loop's next deadline [s]
+    for _ in range(40):
+        with rig.manager.command_slot(0.4e-3):
+            room.append(start_s + control.samples_done * period - time.perf_counter())
+            inside = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        if os.geteuid() == 0:  # granted here (root, as CI): FIFO at the loop's 50 − 1
+            assert inside == (os.SCHED_FIFO, DEFAULT_REALTIME_PRIORITY - 1)
+        else:
+            assert inside == normal
+        time.sleep(0.37e-3 * (1 + len(room) % 3))  # at a different phase of the period each time
+    # at a random phase 30 % of them would have under 0.3 ms; a slot waits for 0.4 ms of room
+    # (the odd one lost to the VM's scheduling between the wait and the reading)
+    assert sum(r >= 0.3e-3 for r in room) >= 38, [round(r * 1e6) for r in room]
+    assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == normal
+    rig.manager.stop()
 
 
 def test_status_does_not_keep_loop_statistics_of_no_samples(tmp_path):

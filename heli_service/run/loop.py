@@ -310,13 +310,6 @@ class _Run:
                 estop = self._stop_requested()
                 if not estop:
                     break
-            new_reference = control.take_reference()
-            if new_reference is not None:
-                reference = new_reference
-                reference_code = reference.encoded()
-                self.log.emit(
-                    k, control.time_s, EventKind.REFERENCE, f"reference changed to {reference}"
-                )
             start = perf()
             m = driver.read()
             if t0 is None:
@@ -350,6 +343,13 @@ class _Run:
             feeder(done)
             if progress is not None and done % progress_every == 0:
                 progress(done, total)
+            # after the write, in the sample's slack: encoding a new reference and telling
+            # its event (~50 µs for a 64-move one) must not delay this sample's voltages
+            new_reference = control.take_reference()
+            if new_reference is not None:
+                reference = new_reference
+                reference_code = reference.encoded()
+                self.log.emit(done, t, EventKind.REFERENCE, f"reference changed to {reference}")
 
     def _kernel_samples(self, pacer: Pacer, progress: Callable[[int, int], None] | None) -> None:
         """The offline sim run in blocks of the compiled closed loop (:mod:`.offline`): the

@@ -116,6 +116,28 @@ def realtime_thread(priority: int = 0) -> Iterator[str]:
 
 
 @contextmanager
+def fifo_priority(priority: int) -> Iterator[bool]:
+    """The calling thread at SCHED_FIFO ``priority`` for the block, then as it was before.
+
+    Yields whether it was granted: with ``priority`` < 1, or where the process may not
+    (see :func:`realtime_thread`), the thread stays as it is. Three system calls (~2 µs).
+    """
+    granted = False
+    if priority >= 1 and hasattr(os, "sched_setscheduler"):
+        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            granted = True
+        except OSError:
+            pass
+    try:
+        yield granted
+    finally:
+        if granted:
+            os.sched_setscheduler(0, policy, param)
+
+
+@contextmanager
 def frozen_heap() -> Iterator[None]:
     """Keep the cyclic garbage collector's full passes short for the duration of the block.
 

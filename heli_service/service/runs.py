@@ -12,7 +12,8 @@ from __future__ import annotations
 import math
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -22,7 +23,7 @@ from heli_service.config import Config
 from heli_service.errors import HeliError
 from heli_service.run.loop import RunControl, Tap, discard_taps, run_experiment
 from heli_service.run.plant import open_plant
-from heli_service.run.realtime import bound_heap, trim_heap
+from heli_service.run.realtime import bound_heap, fifo_priority, trim_heap
 from heli_service.run.result import Event, RunInfo, new_run_info, run_stopped
 from heli_service.run.safety import check_reference, check_start, tighten_only
 from heli_service.run.schema import EventKind, Status
@@ -202,6 +203,8 @@ class RunManager:
         The run's limits are the service's own (its config for this plant) or tighter ones
         the request asked for (:func:`~heli_service.run.safety.tighten_only`).
         """
+        with self._lock:  # before loading configs (ms of the GIL) for a start that cannot be
+            self._check_free()
         try:
             base = self._load_config(base_overrides(request))
             cfg = self._load_config(start_overrides(request, base))
@@ -242,14 +245,19 @@ class RunManager:
     def _reserve(self, cfg: Config, operator: str | None) -> CurrentRun:
         info = new_run_info(cfg, str(cfg.plant.kind))
         with self._lock:
+            self._check_free()
             state = self._state
-            if state.current is not None:
-                raise RequestError(f"a run is in progress ({state.current.run_id}); stop it first")
-            if state.closing:
-                raise RequestError("the service is shutting down")
             run = CurrentRun(info, RunControl(), self.recordings / info.recording_name, operator)
             state.current = run
         return run
+
+    def _check_free(self) -> None:
+        """RequestError unless the rig's slot is free for a start (the lock is held)."""
+        state = self._state
+        if state.current is not None:
+            raise RequestError(f"a run is in progress ({state.current.run_id}); stop it first")
+        if state.closing:
+            raise RequestError("the service is shutting down")
 
     def _release(self, run: CurrentRun) -> None:
         """Give the slot back after a start that failed."""
@@ -361,13 +369,25 @@ class RunManager:
         run.control.set_reference(ref.build())
         return ReferenceSet(ref)
 
-    def wait_between_samples(self, work_s: float) -> None:
-        """Wait until ``work_s`` [s] of command work fits before the running loop's next
-        deadline (:meth:`RunControl.wait_between_samples`); at once when no loop runs."""
+    @contextmanager
+    def command_slot(self, work_s: float) -> Iterator[None]:
+        """Where a command thread does ``work_s`` [s] of work on the GIL while a loop runs.
+
+        It starts once the work fits before the loop's next deadline
+        (:meth:`RunControl.wait_between_samples`), and runs at SCHED_FIFO one below the
+        loop's priority where that is granted: a thread holding the GIL the loop waits for
+        must not be preempted by the machine's other work (Zenoh's threads, the recorder, a
+        sender on the same cores), or the loop waits with it. At once and unchanged when no
+        loop runs (a start's work then makes the run's thread and recorder at normal priority).
+        """
         with self._lock:
             run = self._state.current
-        if run is not None and run.launched:
-            run.control.wait_between_samples(work_s)
+        if run is None or not run.launched:
+            yield
+            return
+        run.control.wait_between_samples(work_s)
+        with fifo_priority(run.config.run.realtime_priority - 1):
+            yield
 
     def status(self) -> StatusReply:
         """The rig's state, its run if any, and how the last run ended."""

@@ -213,14 +213,12 @@ class Service:
             query = commands.try_recv()
             if query is not None:
                 busy = True
-                manager.wait_between_samples(COMMAND_WORK_S)
                 self._command(manager, query)
                 self._shutdown.wait(COMMAND_GAP_S)
             query = schemas.try_recv()
             if query is not None:
                 busy = True
-                manager.wait_between_samples(COMMAND_WORK_S)
-                with query:
+                with manager.command_slot(COMMAND_WORK_S), query:
                     query.reply(
                         schema_key(self.rig),
                         json.dumps(schema()),
@@ -229,8 +227,7 @@ class Service:
             query = infos.try_recv()
             if query is not None:
                 busy = True
-                manager.wait_between_samples(COMMAND_WORK_S)
-                with query:
+                with manager.command_slot(COMMAND_WORK_S), query:
                     if telemetry.run_info:
                         query.reply(
                             run_info_key(self.rig),
@@ -262,9 +259,10 @@ def reply_to(manager: RunManager, query: zenoh.Query, max_body_bytes: int) -> No
     """Carry out the query's command and reply (an error reply with one line if refused).
 
     A body over ``max_body_bytes`` is refused before it is copied or parsed: within the
-    limit, parsing and validating take microseconds, off the control thread.
+    limit, parsing and validating take microseconds, off the control thread, in a
+    :meth:`~RunManager.command_slot` while a run is in progress.
     """
-    with query:
+    with manager.command_slot(COMMAND_WORK_S), query:
         key = str(query.key_expr)
         try:
             size = 0 if query.payload is None else len(query.payload)
