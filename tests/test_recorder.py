@@ -25,10 +25,13 @@ from heli_service.record.writer import whole_length
 RECORDER_MODULE = "heli_service.record.process"
 
 
-def recorder_pid(parent: int, timeout_s: float = 10.0) -> int:
-    """The pid of ``python -m heli_service.record.process`` among ``parent``'s children."""
+def recorder_pid(ancestor: int, timeout_s: float = 10.0) -> int:
+    """The pid of ``python -m heli_service.record.process`` among ``ancestor``'s descendants
+    (``heli run``'s child; ``heli serve``'s grandchild, under its run's process)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
+        parents: dict[int, int] = {}
+        recorders: list[int] = []
         for entry in Path("/proc").iterdir():
             if not entry.name.isdigit():
                 continue
@@ -37,11 +40,17 @@ def recorder_pid(parent: int, timeout_s: float = 10.0) -> int:
                 cmdline = (entry / "cmdline").read_bytes().split(b"\0")
             except OSError:
                 continue
-            ppid = int(stat.rsplit(")", 1)[1].split()[1])
-            if ppid == parent and RECORDER_MODULE.encode() in cmdline:
-                return int(entry.name)
+            parents[int(entry.name)] = int(stat.rsplit(")", 1)[1].split()[1])
+            if RECORDER_MODULE.encode() in cmdline:
+                recorders.append(int(entry.name))
+        for pid in recorders:
+            up = parents.get(pid, 0)
+            while up > 1 and up != ancestor:
+                up = parents.get(up, 0)
+            if up == ancestor:
+                return pid
         time.sleep(0.05)
-    raise AssertionError(f"no recorder child of {parent}")
+    raise AssertionError(f"no recorder under {ancestor}")
 
 
 @contextmanager

@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, cast
 
 from drivers.base import Driver
 from heli_service.config import Config
@@ -40,6 +40,13 @@ from heli_service.service.protocol import (
     StatusReply,
     Stopped,
     remote_overrides,
+)
+from heli_service.service.run_process import (
+    ProcessControl,
+    RunFailed,
+    RunProcess,
+    RunProcesses,
+    SampleTap,
 )
 
 
@@ -149,6 +156,48 @@ def start_overrides(request: StartRequest, base: Config) -> dict[str, Any]:
     return overrides
 
 
+class _InThread:
+    """A run whose loop runs on a thread of this process, on a plant opened here."""
+
+    def __init__(self, driver: Driver, taps: Sequence[Tap]) -> None:
+        self.driver = driver
+        self.taps = taps
+
+    def run(
+        self, run: CurrentRun, warnings: Sequence[tuple[EventKind, str]], log: Callable[[str], None]
+    ) -> dict[str, Any]:
+        result = run_experiment(
+            run.config,
+            driver=self.driver,
+            taps=self.taps,
+            control=run.control,
+            info=run.info,
+            notice=log,
+            warnings=warnings,
+        )
+        return result.summary()  # not its sample table (23 MB for 120 s)
+
+    def close(self) -> None:
+        self.driver.close()
+
+
+class _InProcess:
+    """A run in a process of its own (:mod:`.run_process`), which owns its plant and
+    recording; ``taps`` get its samples and events here."""
+
+    def __init__(self, process: RunProcess, taps: Sequence[SampleTap]) -> None:
+        self.process = process
+        self.taps = taps
+
+    def run(
+        self, run: CurrentRun, warnings: Sequence[tuple[EventKind, str]], log: Callable[[str], None]
+    ) -> dict[str, Any]:
+        return self.process.follow(run.control, self.taps, run.info, log)
+
+    def close(self) -> None:
+        self.process.close()
+
+
 def _refused(exc: HeliError) -> RequestError:
     return exc if isinstance(exc, RequestError) else RequestError(str(exc))
 
@@ -169,6 +218,7 @@ class RunManager:
         taps: TapsFactory,
         watch_operator: WatchFactory | None = None,
         plant: Callable[[Config], Driver] = open_plant,
+        processes: RunProcesses | None = None,
         loop_stats: Callable[[], Mapping[str, float | int]] = dict,
         publish: Callable[[str, Event], None] = _ignore,
         log: Callable[[str], None] = _ignore,
@@ -180,6 +230,9 @@ class RunManager:
         self._taps = taps
         self._watch_operator = watch_operator
         self._open_plant = plant
+        #: runs in processes of their own (``heli serve``); None: on a thread of this one,
+        #: with ``plant`` and every tap here
+        self._processes = processes
         self._loop_stats = loop_stats  #: the telemetry's lateness and put cost of the run
         self._publish = publish  #: an event no tap could tell (a run that raised)
         self._log = log  #: one line per run transition
@@ -190,11 +243,12 @@ class RunManager:
         self._threads: list[threading.Thread] = []
         self._stats: tuple[float, str, dict[str, float | int]] = (-math.inf, "", {})
         bound_heap()  # a long-lived process: run after run must not grow it (bench_memory.py)
-        from heli_service.core import kernel
+        if processes is None:
+            from heli_service.core import kernel
 
-        # the law's kernels load (or compile) once with the service, not at each run's start
-        kernel.compiled_law_step_at()
-        kernel.compiled_closed_loop()
+            # the law's kernels load (or compile) once with the manager, not at each start
+            kernel.compiled_law_step_at()
+            kernel.compiled_closed_loop()
 
     # -- start --------------------------------------------------------------------------------
     def start(self, request: StartRequest) -> Started:
@@ -219,8 +273,9 @@ class RunManager:
         except HeliError as exc:
             self._release(run)
             raise _refused(exc) from None
+        warnings = tuple(self._start_warnings(cfg))
         try:  # I/O, outside the lock: a serial handshake takes up to 2 s
-            driver = self._open_plant(cfg)
+            body = self._open(run, taps, warnings)
         except HeliError as exc:
             discard_taps(taps)
             self._release(run)
@@ -232,22 +287,35 @@ class RunManager:
         watch: OperatorWatch | None = None
         try:
             watch = self._watch(request.operator, run.control)  # up to a second
-            self._launch(run, driver, watch, taps)
+            self._launch(run, body, watch, warnings)
         except BaseException:
             if watch is not None:
                 watch.undeclare()
-            driver.close()
+            body.close()
             discard_taps(taps)
             self._release(run)
             raise
         return Started(run.run_id, str(run.recording), cfg.run.duration_s)
+
+    def _open(
+        self, run: CurrentRun, taps: Sequence[Tap], warnings: Sequence[tuple[EventKind, str]]
+    ) -> _InThread | _InProcess:
+        """Open the run's plant: here, or in the run's process (with its recording)."""
+        if self._processes is None:
+            return _InThread(self._open_plant(run.config), taps)
+        process = self._processes.take()
+        process.open(run.info, run.recording, warnings)
+        assert isinstance(run.control, ProcessControl)
+        run.control.attach(process)
+        return _InProcess(process, cast(Sequence[SampleTap], taps))  # telemetry: on_sample
 
     def _reserve(self, cfg: Config, operator: str | None) -> CurrentRun:
         info = new_run_info(cfg, str(cfg.plant.kind))
         with self._lock:
             self._check_free()
             state = self._state
-            run = CurrentRun(info, RunControl(), self.recordings / info.recording_name, operator)
+            control = RunControl() if self._processes is None else ProcessControl()
+            run = CurrentRun(info, control, self.recordings / info.recording_name, operator)
             state.current = run
         return run
 
@@ -265,6 +333,8 @@ class RunManager:
             if self._state.current is run:
                 self._state.current = None
         run.end()
+        if self._processes is not None:
+            self._processes.refill()  # the start may have used the spare
 
     def _watch(self, operator: str | None, control: RunControl) -> OperatorWatch | None:
         if operator is None:
@@ -274,10 +344,14 @@ class RunManager:
         return self._watch_operator(operator, control)
 
     def _launch(
-        self, run: CurrentRun, driver: Driver, watch: OperatorWatch | None, taps: Sequence[Tap]
+        self,
+        run: CurrentRun,
+        body: _InThread | _InProcess,
+        watch: OperatorWatch | None,
+        warnings: Sequence[tuple[EventKind, str]],
     ) -> None:
         thread = threading.Thread(
-            target=self._run, args=(run, driver, watch, taps), name="heli-run", daemon=True
+            target=self._run, args=(run, body, watch, warnings), name="heli-run", daemon=True
         )
         with self._lock:
             if self._state.closing:
@@ -288,7 +362,11 @@ class RunManager:
 
     # -- the run's thread ---------------------------------------------------------------------
     def _run(
-        self, run: CurrentRun, driver: Driver, watch: OperatorWatch | None, taps: Sequence[Tap]
+        self,
+        run: CurrentRun,
+        body: _InThread | _InProcess,
+        watch: OperatorWatch | None,
+        warnings: Sequence[tuple[EventKind, str]],
     ) -> None:
         cfg, info = run.config, run.info
         self._log(
@@ -297,25 +375,16 @@ class RunManager:
             + (f", attached to {run.operator}" if run.operator is not None else "")
         )
         began = time.monotonic()
-        warnings = self._start_warnings(cfg)
         for _, line in warnings:
             self._log(f"run {info.run_id}: warning: {line}")
         try:
-            result = run_experiment(
-                cfg,
-                driver=driver,
-                taps=taps,
-                control=run.control,
-                info=info,
-                notice=lambda line: self._log(f"run {info.run_id}: {line}"),
-                warnings=warnings,
-            )
-            last = LastRun.of(result.summary(), self._loop_stats())
-            del result  # its sample table (23 MB for 120 s): only the summary is kept
+            summary = body.run(run, warnings, lambda line: self._log(f"run {info.run_id}: {line}"))
+            last = LastRun.of(summary, self._loop_stats())
         except Exception as exc:  # reported in status; the service goes on
-            last = self._failed(run, f"{type(exc).__name__}: {exc}", time.monotonic() - began)
+            error = str(exc) if isinstance(exc, RunFailed) else f"{type(exc).__name__}: {exc}"
+            last = self._failed(run, error, time.monotonic() - began)
         finally:
-            driver.close()
+            body.close()
             if watch is not None:
                 watch.undeclare()
         trim_heap()  # the run's memory back to the OS, before the slot is free for the next
@@ -324,6 +393,8 @@ class RunManager:
             self._state.current = None
         self._log(ended_line(last))
         run.end()
+        if self._processes is not None:
+            self._processes.refill()  # the next run's process loads while none is asked for
 
     def _failed(self, run: CurrentRun, error: str, wall_s: float) -> LastRun:
         """The last run of a loop that raised; monitors hear of it from here."""
@@ -382,8 +453,8 @@ class RunManager:
         """
         with self._lock:
             run = self._state.current
-        if run is None or not run.launched:
-            yield
+        if run is None or not run.launched or run.control.schedule is None:
+            yield  # no loop paced in this process (a run in its own shares no GIL with it)
             return
         run.control.wait_between_samples(work_s)
         with fifo_priority(run.config.run.realtime_priority - 1):
@@ -445,6 +516,8 @@ class RunManager:
             run.ended.wait()
         for thread in threads:
             thread.join()
+        if self._processes is not None:
+            self._processes.close()
 
 
 def ended_line(last: LastRun) -> str:

@@ -21,7 +21,7 @@ import zenoh
 from heli_service import config as config_mod
 from heli_service.config import Config, ServiceConfig
 from heli_service.errors import HeliError
-from heli_service.record.writer import Recorder, check_writable
+from heli_service.record.writer import check_writable
 from heli_service.run.loop import RunControl, Tap
 from heli_service.run.rig_check import start_warnings
 from heli_service.service.protocol import (
@@ -40,6 +40,7 @@ from heli_service.service.protocol import (
     schema,
     schema_key,
 )
+from heli_service.service.run_process import RunProcesses
 from heli_service.service.runs import OperatorWatch, RunManager, TapsFactory, WatchFactory
 from heli_service.service.telemetry import Telemetry, open_session, zenoh_config
 
@@ -69,12 +70,13 @@ def handle(manager: RunManager, op: Op, payload: bytes | None) -> Reply:
     return manager.status()
 
 
-def recorder_and_telemetry(telemetry: Telemetry) -> TapsFactory:
-    """The taps of a service run: a recording of its own, and the rig's telemetry."""
+def telemetry_of_run(telemetry: Telemetry) -> TapsFactory:
+    """The service's taps of a run in its own process: the rig's telemetry (the run's process
+    records it), once the recording's folder is known to be writable."""
 
     def taps(path: Path, cfg: Config) -> Sequence[Tap]:
         check_writable(path, "--recordings")  # the service's folder, refused before "started"
-        return [Recorder(path, flush_interval_s=cfg.recording.flush_interval_s), telemetry]
+        return [telemetry]
 
     return taps
 
@@ -185,7 +187,8 @@ class Service:
             recordings=self.recordings,
             load_config=lambda overrides: config_mod.load(config_file, overrides),
             start_warnings=lambda cfg: start_warnings(cfg, config_file),
-            taps=recorder_and_telemetry(telemetry),
+            taps=telemetry_of_run(telemetry),
+            processes=RunProcesses(),
             watch_operator=operator_watch(session, self.rig),
             loop_stats=telemetry.loop_stats,
             publish=telemetry.publish_event,

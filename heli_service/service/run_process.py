@@ -1,0 +1,378 @@
+"""A service run in a process of its own: its loop shares no interpreter, and so no GIL, with
+the service's command thread, and no burst of requests can stall it (issue 10).
+
+``heli serve`` keeps the network. It parses and checks every command, carries stop, e-stop
+and reference to the run, publishes the run's samples and events on Zenoh, and answers status
+from them. The run's process owns the plant, the loop and the recording. It is started before
+a run is asked for (it loads numpy, the law's kernels and the recorder meanwhile), one run per
+process: its memory goes back to the system with it.
+
+Messages are pickled both ways by :mod:`multiprocessing.connection` over a socket pair:
+
+- service → run: ``("start", info, recording, warnings)``, then ``("stop", reason)``,
+  ``("estop", reason)`` and ``("reference", reference)``;
+- run → service: ``("refused", line)`` or ``("started",)``, then ``("on_start",)``,
+  ``("rows", rows)``, ``("event", event)``, ``("log", line)``, ``("loop_over",)``, and last
+  ``("ended", summary)`` or ``("failed", line)``.
+
+If the service goes away the run e-stops (0 V at once) and closes its recording. If the run's
+process dies, the run is failed; on hardware the device's watchdog (``plant.serial.watchdog_ms``,
+``plant.quanser.watchdog_s``) zeroes the outputs.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any, Protocol
+
+from heli_service.errors import HeliError
+from heli_service.run.loop import RunControl
+from heli_service.run.result import Event, RunInfo
+from heli_service.run.schema import COLUMN, EventKind
+
+#: how long a start waits for the run's process to open its plant and recording [s]: its
+#: imports (≲ 2 s on a fresh process) and a serial handshake (≲ 2 s)
+OPEN_TIMEOUT_S = 30.0
+_STEP, _TIME = COLUMN["step"], COLUMN["time_s"]
+_NOTHING = object()
+
+
+class RunFailed(HeliError):
+    """The run raised, or its process died, before it could end."""
+
+
+class SampleTap(Protocol):
+    """What the service does with a run's output: its telemetry."""
+
+    def on_start(self, run: RunInfo) -> None: ...
+    def on_sample(self, row: tuple) -> None: ...
+    def on_event(self, event: Event) -> None: ...
+
+
+class RunProcess:
+    """One run's process, from before its run is asked for to the run's end."""
+
+    def __init__(self) -> None:
+        mine, theirs = socket.socketpair()
+        with theirs:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-m", __name__, str(theirs.fileno())],
+                pass_fds=(theirs.fileno(),),
+                stdin=subprocess.DEVNULL,
+                stdout=subprocess.DEVNULL,
+                stderr=None if os.environ.get("HELI_DEBUG") else subprocess.DEVNULL,
+                # its own process group: a Ctrl-C at the service's terminal goes to the
+                # service, which stops the run and then lets it close its recording
+                process_group=0,
+            )
+        self._conn = Connection(mine.detach())
+        self._lock = threading.Lock()  # the command thread and an operator watch both send
+
+    def send(self, message: tuple) -> None:
+        """Send ``message`` to the run; a process that is gone is told by :meth:`follow`."""
+        with self._lock:
+            try:
+                self._conn.send(message)
+            except OSError:
+                pass
+
+    def open(self, info: RunInfo, recording: Path, warnings: Sequence[tuple[EventKind, str]]):
+        """Have the process open the run's plant and recording; RunFailed with its one line
+        if it could not (the run does not start, the process ends)."""
+        self.send(("start", info, recording, tuple(warnings)))
+        if not self._conn.poll(OPEN_TIMEOUT_S):
+            self.close()
+            raise RunFailed(f"the run's process did not open the run within {OPEN_TIMEOUT_S:g} s")
+        try:
+            kind, *args = self._conn.recv()
+        except (EOFError, OSError):
+            raise RunFailed(self._died()) from None
+        if kind != "started":
+            self.close()
+            raise RunFailed(args[0])
+
+    def follow(
+        self,
+        control: RunControl,
+        taps: Sequence[SampleTap],
+        info: RunInfo,
+        log: Callable[[str], None],
+    ) -> dict[str, Any]:
+        """Hand the run's output to ``taps`` and its progress to ``control`` until it ends;
+        its summary (:meth:`~heli_service.run.result.RunResult.summary`), or RunFailed."""
+        try:
+            while True:
+                kind, *args = self._conn.recv()
+                if kind == "rows":
+                    for row in args[0]:
+                        for tap in taps:
+                            tap.on_sample(row)
+                    control.samples_done = int(row[_STEP]) + 1
+                    control.time_s = float(row[_TIME])
+                elif kind == "event":
+                    for tap in taps:
+                        tap.on_event(args[0])
+                elif kind == "on_start":
+                    for tap in taps:
+                        tap.on_start(info)
+                elif kind == "log":
+                    log(args[0])
+                elif kind == "loop_over":
+                    control.loop_over.set()
+                elif kind == "ended":
+                    return args[0]
+                else:  # "failed"
+                    raise RunFailed(args[0])
+        except (EOFError, OSError):
+            raise RunFailed(self._died()) from None
+        finally:
+            control.loop_over.set()
+            self.close()
+
+    def _died(self) -> str:
+        try:
+            code = self.proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            return "the run's process stopped answering"
+        if code < 0:
+            return f"the run's process was killed ({signal.Signals(-code).name})"
+        return f"the run's process ended (exit code {code}) before its run did"
+
+    def close(self) -> None:
+        """Let go of the process: one not yet given a run exits, one whose run ended is
+        exiting (reaped on a thread: the run's end is not held up by its exit)."""
+        with self._lock:
+            self._conn.close()
+        threading.Thread(target=self._reap, name="heli-run-reap", daemon=True).start()
+
+    def _reap(self) -> None:
+        try:
+            self.proc.wait(10.0)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+
+
+class ProcessControl(RunControl):
+    """The service's side of a run in a process: requests go to it, progress comes from it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self._process: RunProcess | None = None
+        self._sending = threading.Lock()
+
+    def attach(self, process: RunProcess) -> None:
+        """From now on requests go to ``process``; a stop asked for before is sent now."""
+        with self._sending:
+            self._process = process
+            if self.estopped:
+                process.send(("estop", self.reason))
+            elif self.stopping:
+                process.send(("stop", self.reason))
+
+    def _tell(self, message: tuple) -> None:
+        with self._sending:
+            if self._process is not None:
+                self._process.send(message)
+
+    def stop(self, reason: str = "stop requested") -> None:
+        with self._sending:
+            super().stop(reason)
+        self._tell(("stop", reason))
+
+    def estop(self, reason: str = "e-stop") -> None:
+        with self._sending:
+            super().estop(reason)
+        self._tell(("estop", reason))
+
+    def set_reference(self, reference) -> None:
+        self._tell(("reference", reference))
+
+
+class RunProcesses:
+    """The service's next run's process, started ahead so that a start need not wait for it."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._spare: RunProcess | None = RunProcess()
+
+    def take(self) -> RunProcess:
+        """The spare process (a new one if there is none): the caller owns it."""
+        with self._lock:
+            process, self._spare = self._spare, None
+        return process or RunProcess()
+
+    def refill(self) -> None:
+        """Start the next spare, if there is none (after a run, before the next is asked)."""
+        with self._lock:
+            if self._spare is None:
+                self._spare = RunProcess()
+
+    def close(self) -> None:
+        with self._lock:
+            spare, self._spare = self._spare, None
+        if spare is not None:
+            spare.close()
+
+
+# -- the run's process ---------------------------------------------------------------------
+class _Outbox:
+    """Messages to the service, sent by a thread of their own: the loop never waits on the
+    socket (a service busy with a burst reads late), and rows go in batches."""
+
+    def __init__(self, conn: Connection) -> None:
+        self._conn = conn
+        self._queue: queue.SimpleQueue = queue.SimpleQueue()
+        self._thread = threading.Thread(target=self._send, name="heli-run-outbox", daemon=True)
+        self._thread.start()
+
+    def put(self, message: tuple) -> None:
+        self._queue.put(message)
+
+    def row(self, row: tuple) -> None:
+        self._queue.put(row)  # a bare row: batched by the sender
+
+    def _send(self) -> None:
+        pending: Any = _NOTHING  # a message taken while gathering rows, sent next
+        while True:
+            item = self._queue.get() if pending is _NOTHING else pending
+            pending = _NOTHING
+            if item is None:
+                return
+            if isinstance(item[0], str):
+                message = item
+            else:  # a row, and every row queued behind it
+                rows = [item]
+                while True:
+                    try:
+                        more: Any = self._queue.get_nowait()
+                    except queue.Empty:
+                        break
+                    if more is None or isinstance(more[0], str):
+                        pending = more
+                        break
+                    rows.append(more)
+                message = ("rows", rows)
+            try:
+                self._conn.send(message)
+            except OSError:  # the service is gone: the inbox e-stops the run
+                return
+
+    def close(self) -> None:
+        """Send what is queued, then stop."""
+        self._queue.put(None)
+        self._thread.join(10.0)
+
+
+class _ServiceTap:
+    """The loop's tap that hands samples and events to the service."""
+
+    def __init__(self, outbox: _Outbox) -> None:
+        self._outbox = outbox
+        self.on_sample = outbox.row
+
+    def on_start(self, run: RunInfo) -> None:
+        self._outbox.put(("on_start",))
+
+    def on_block(self, rows) -> None:
+        return None
+
+    def on_event(self, event: Event) -> None:
+        self._outbox.put(("event", event))
+
+    def close(self, result) -> None:
+        pass
+
+
+class _LoopOver(threading.Event):
+    """The loop's ``loop_over``, which also tells the service (its stop is answered then)."""
+
+    def __init__(self, outbox: _Outbox) -> None:
+        super().__init__()
+        self._outbox = outbox
+
+    def set(self) -> None:
+        if not self.is_set():
+            self._outbox.put(("loop_over",))
+        super().set()
+
+
+def _obey(conn: Connection, control: RunControl) -> None:
+    """Carry the service's requests to the loop; a service gone is an e-stop."""
+    while True:
+        try:
+            kind, *args = conn.recv()
+        except (EOFError, OSError):
+            control.estop("the service went away")
+            return
+        if kind == "stop":
+            control.stop(args[0])
+        elif kind == "estop":
+            control.estop(args[0])
+        elif kind == "reference":
+            control.set_reference(args[0])
+
+
+def main(fd: int) -> None:
+    """The run's process: load what a run needs, then run the one the service asks for."""
+    # The service decides how its run ends (a SIGTERM to the whole group, as systemd sends,
+    # reaches the service too); if the service goes, the run e-stops.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    conn = Connection(fd)
+    from heli_service.core import kernel
+    from heli_service.record.writer import Recorder
+    from heli_service.run.loop import discard_taps, run_experiment
+    from heli_service.run.plant import open_plant
+
+    kernel.compiled_law_step_at()  # loaded now, not as the run starts
+    try:
+        _, info, recording, warnings = conn.recv()
+    except (EOFError, OSError):
+        return  # not needed after all (the service is shutting down)
+    outbox = _Outbox(conn)
+    cfg = info.config
+    taps: list = []
+    try:
+        taps = [Recorder(recording, flush_interval_s=cfg.recording.flush_interval_s)]
+        driver = open_plant(cfg)
+    except HeliError as exc:
+        discard_taps(taps)
+        outbox.put(("refused", str(exc)))
+        outbox.close()
+        return
+    taps.append(_ServiceTap(outbox))
+    control = RunControl()
+    control.loop_over = _LoopOver(outbox)
+    outbox.put(("started",))
+    threading.Thread(target=_obey, args=(conn, control), name="heli-run-inbox", daemon=True).start()
+    try:
+        result = run_experiment(
+            cfg,
+            driver=driver,
+            taps=taps,
+            control=control,
+            info=info,
+            notice=lambda line: outbox.put(("log", line)),
+            warnings=warnings,
+        )
+        outcome: tuple = ("ended", result.summary())
+    except Exception as exc:  # told to the service, which reports it in status
+        outcome = ("failed", f"{type(exc).__name__}: {exc}")
+    finally:
+        driver.close()
+    outbox.put(outcome)
+    outbox.close()
+
+
+if __name__ == "__main__":
+    main(int(sys.argv[1]))
