@@ -358,6 +358,72 @@ def test_a_reference_that_makes_the_loop_raise_ends_the_run_failed_everywhere(se
     assert len(run.samples) == last["samples"]
 
 
+# -- the run's own process: the loop shares no GIL with the service --------------------------
+RUN_MODULE = b"heli_service.service.run_process"
+
+
+def run_processes(service_pid: int) -> list[int]:
+    """The pids of ``service_pid``'s run processes (its children running RUN_MODULE)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            stat = (entry / "stat").read_text()
+            cmdline = (entry / "cmdline").read_bytes().split(b"\0")
+        except (OSError, ValueError):
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == service_pid and RUN_MODULE in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+def test_a_run_is_in_a_process_of_its_own_whose_death_fails_only_that_run(server, cli_env):
+    with client(server.endpoint) as s:
+        _, err = ask(s, "start", {"duration_s": 30.0})
+        assert err is None
+        wait_running(s)
+        (pid,) = run_processes(server.proc.pid)  # the spare was taken; the next comes after
+        os.kill(pid, signal.SIGKILL)
+        last = wait_idle(s, timeout=5.0)["last_run"]
+        assert last["status"] == "failed", last
+        assert last["reason"] == "the run's process was killed (SIGKILL)", last
+        assert last["samples"] > 500  # those the service heard of
+        partial = Path(last["recording"])  # what its recorder kept, up to the last flush
+        assert partial.name.endswith(".rrd.partial") and partial.exists(), last
+        started, err = ask(s, "start", {"duration_s": 1.0})  # the service goes on serving
+        assert err is None, err
+        assert wait_idle(s)["last_run"]["status"] == "completed"
+        assert pid not in run_processes(server.proc.pid)
+    assert read_run(started["recording"]).result["status"] == "completed"
+    done = heli("report", "--partial", str(partial), cwd=server.recordings.parent, env=cli_env)
+    assert done.returncode == 0, done.stderr
+    assert "the run did not end in this recording" in done.stdout
+
+
+def test_a_service_that_dies_estops_its_run_which_closes_its_recording(tmp_path):
+    srv = Server(tmp_path / "rec")
+    with client(srv.endpoint) as s:
+        started, err = ask(s, "start", {"duration_s": 30.0})
+        assert err is None
+        wait_running(s)
+        (pid,) = run_processes(srv.proc.pid)
+    srv.proc.kill()  # no goodbye: the run's process sees its socket close
+    srv.proc.wait(5)
+    # closed under the name of how it ended
+    recording = Path(started["recording"]).with_suffix(".estopped.rrd")
+    deadline = time.monotonic() + 10.0
+    while not recording.exists() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert sorted(p.name for p in recording.parent.iterdir()) == [recording.name]
+    run = read_run(recording)
+    assert run.result["status"] == "estopped", run.result
+    assert run.result["reason"] == "the service went away", run.result
+    assert run.column("u_pitch")[-1] == 0.0 and run.column("u_yaw")[-1] == 0.0
+    deadline = time.monotonic() + 5.0
+    while Path(f"/proc/{pid}").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not Path(f"/proc/{pid}").exists(), "the run's process ended with its run"
+
+
 # -- an attached operator: the run lives only as long as the operator's link ------------------
 def attach(endpoint: str, *args: str, env=None) -> subprocess.Popen:
     return subprocess.Popen(

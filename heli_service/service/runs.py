@@ -21,6 +21,7 @@ from typing import Any, Protocol, cast
 from drivers.base import Driver
 from heli_service.config import Config
 from heli_service.errors import HeliError
+from heli_service.record.contract import PARTIAL_SUFFIX
 from heli_service.run.loop import RunControl, Tap, discard_taps, run_experiment
 from heli_service.run.plant import open_plant
 from heli_service.run.realtime import bound_heap, fifo_priority, trim_heap
@@ -397,11 +398,18 @@ class RunManager:
             self._processes.refill()  # the next run's process loads while none is asked for
 
     def _failed(self, run: CurrentRun, error: str, wall_s: float) -> LastRun:
-        """The last run of a loop that raised; monitors hear of it from here."""
+        """The last run of a loop that raised, or of a run's process that died: the samples it
+        took, and what its recorder kept (``heli report --partial``); monitors hear of it
+        from here."""
+        samples, time_s = run.control.samples_done, run.control.time_s
+        partial = run.recording.with_name(run.recording.name + PARTIAL_SUFFIX)
+        kept = str(partial) if partial.exists() else None
         last = LastRun(
-            run.run_id, Status.FAILED, error, 0, 0, wall_s, None, dict(self._loop_stats())
+            run.run_id, Status.FAILED, error, samples, 0, wall_s, kept, dict(self._loop_stats())
         )
-        self._publish(run.run_id, run_stopped(run.run_id, 0, 0.0, Status.FAILED, error, 0, 0))
+        self._publish(
+            run.run_id, run_stopped(run.run_id, samples, time_s, Status.FAILED, error, 0, 0)
+        )
         return last
 
     # -- commands during a run ----------------------------------------------------------------
