@@ -231,6 +231,30 @@ def test_a_reference_switch_is_done_after_the_write_and_its_time_is_counted():
     assert changed.step == 200 and changed.time_s == result.column("time_s")[199]
 
 
+class FirstSlowHold(Hold):
+    """A hold whose first evaluation takes 20 ms, as a kernel that loads at its first call."""
+
+    calls: list[float] = []
+
+    def at(self, t: float) -> RefSample:
+        if not FirstSlowHold.calls:
+            time.sleep(0.02)
+        FirstSlowHold.calls.append(t)
+        return super().at(t)
+
+
+def test_the_set_up_of_a_realtime_loop_is_neither_in_sample_0s_lateness_nor_compute(monkeypatch):
+    """What loads at its first call (a reference's kernel, ~3 ms in a fresh process) loads
+    before the deadlines start: a fresh `heli run --realtime` missed its first 4-7 samples."""
+    cfg = sim_config(**{"run.realtime": True, "safety.deadline_miss_budget": 1000000})
+    monkeypatch.setattr(type(cfg.reference), "build", lambda self: FirstSlowHold(0.0, 0.0))
+    FirstSlowHold.calls.clear()
+    result = run_experiment(cfg)
+    assert FirstSlowHold.calls[0] == 0.0  # it was evaluated, slowly, once before sample 0
+    first = result.column("lateness_s")[0] + result.column("compute_s")[0]
+    assert first < 0.01, first
+
+
 class FailingPlant(SimPlant):
     """The simulator, losing its link after ``fail_after`` reads (a driver fault)."""
 

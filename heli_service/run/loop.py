@@ -294,11 +294,15 @@ class _Run:
         controller = AdaptiveController(cfg.controller_params(), pacer.period_s)
         reference = cfg.reference.build()
         reference_code = reference.encoded()
+        # the first sample's feasibility check evaluates it: its kernel loads now (~3 ms in
+        # a fresh process), not within the first deadline (4-7 misses at every start)
+        reference.at(0.0)
         check_measurement = self.supervisor.check_measurement
         saturation, feeder = self.saturation.check, self.feeder.after
         realtime, period, total = cfg.realtime, pacer.period_s, self.total
         progress_every = max(1, min(500, total // 100 or 1))
         perf = time.perf_counter
+        pacer.restart()  # the set-up above (a few ms in a fresh process) is not sample 0's
         self.wall_start = prev_start = pacer.start
         if realtime:
             control.schedule = (pacer.start, period)

@@ -53,6 +53,10 @@ class Pacer:
         self.spin_s = spin_s
         self.start = time.perf_counter()
 
+    def restart(self) -> None:
+        """Deadlines from now: a loop calls it when its set-up is done, just before sample 0."""
+        self.start = time.perf_counter()
+
     def wait(self, k: int) -> float:
         """Return at sample ``k``'s deadline (or at once if it has passed); its lateness [s]."""
         perf = time.perf_counter
