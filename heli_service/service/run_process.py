@@ -23,6 +23,7 @@ process dies, the run is failed; on hardware the device's watchdog (``plant.seri
 from __future__ import annotations
 
 import os
+import pickle
 import queue
 import signal
 import socket
@@ -44,6 +45,10 @@ from heli_service.run.schema import COLUMN, EventKind
 OPEN_TIMEOUT_S = 30.0
 _STEP, _TIME = COLUMN["step"], COLUMN["time_s"]
 _NOTHING = object()
+#: a request this small (a stop, an e-stop) is carried out at once; a larger one between two
+#: samples, where ``REQUEST_WORK_S`` of work fits before the loop's next deadline [B, s]
+SMALL_REQUEST_BYTES = 256
+REQUEST_WORK_S = 0.2e-3
 
 
 class RunFailed(HeliError):
@@ -307,13 +312,20 @@ class _LoopOver(threading.Event):
 
 
 def _obey(conn: Connection, control: RunControl) -> None:
-    """Carry the service's requests to the loop; a service gone is an e-stop."""
+    """Carry the service's requests to the loop; a service gone is an e-stop.
+
+    A request is read without the GIL; a large one (a reference: unpickling a 64-move one
+    takes ~20 µs of the GIL) is unpickled between two samples, a stop at once.
+    """
     while True:
         try:
-            kind, *args = conn.recv()
+            data = conn.recv_bytes()
         except (EOFError, OSError):
             control.estop("the service went away")
             return
+        if len(data) > SMALL_REQUEST_BYTES:
+            control.wait_between_samples(REQUEST_WORK_S)
+        kind, *args = pickle.loads(data)
         if kind == "stop":
             control.stop(args[0])
         elif kind == "estop":
