@@ -4,8 +4,8 @@ Starts ``heli serve`` on a free loopback port and sends it ``--runs`` (default 2
 ``--duration`` seconds (a list is taken in turn: by default 30 s and 5 s) at 1 kHz, one after
 the other, each recorded (the service's normal path), through ``heli cmd`` in other processes.
 After each run it prints the service's resident memory (``VmRSS`` of ``/proc/<pid>/status``)
-and its peak so far (``VmHWM``), and the largest RSS seen of the run's recorder process (the
-service's child, sampled while it runs). Then the slope of the service's RSS over the last half
+and its peak so far (``VmHWM``), and the largest RSS seen of the run's own process and of
+its recorder process (the service's child and grandchild, sampled while they run). Then the slope of the service's RSS over the last half
 of the runs [MB per run] and a verdict line. A leak grows with every run; a bounded cost stops
 growing after the first few. Runs of different lengths in turn are what showed glibc keeping
 freed sample tables (20 runs of 5 s alone stayed flat at ~131 MB before and after the fix).
@@ -41,7 +41,8 @@ def status_kb(pid: int) -> dict[str, int]:
 
 
 def children(pid: int) -> list[int]:
-    """The child processes of ``pid`` (the recorder of a run)."""
+    """The child processes of ``pid`` (the runs' processes of the service, the recorder of a
+    run's process)."""
     found: list[int] = []
     for task in Path(f"/proc/{pid}/task").glob("*"):
         try:
@@ -51,11 +52,13 @@ def children(pid: int) -> list[int]:
     return found
 
 
-class RecorderWatch:
-    """The largest RSS of any child of ``pid`` [kB], sampled every ``every_s`` on a thread."""
+class ChildrenWatch:
+    """The largest RSS of any child and of any grandchild of ``pid`` [kB], sampled every
+    ``every_s`` on a thread."""
 
     def __init__(self, pid: int, every_s: float = 0.1) -> None:
-        self.pid, self.every_s, self.peak_kb = pid, every_s, 0
+        self.pid, self.every_s = pid, every_s
+        self.peak_kb = [0, 0]  # children, grandchildren
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._sample, daemon=True)
         self._thread.start()
@@ -63,12 +66,15 @@ class RecorderWatch:
     def _sample(self) -> None:
         while not self._stop.wait(self.every_s):
             for child in children(self.pid):
-                self.peak_kb = max(self.peak_kb, status_kb(child).get("VmRSS", 0))
+                self.peak_kb[0] = max(self.peak_kb[0], status_kb(child).get("VmRSS", 0))
+                for grandchild in children(child):
+                    rss = status_kb(grandchild).get("VmRSS", 0)
+                    self.peak_kb[1] = max(self.peak_kb[1], rss)
 
-    def take(self) -> int:
-        """The peak since the last call, and start over."""
-        peak, self.peak_kb = self.peak_kb, 0
-        return peak
+    def take(self) -> tuple[int, int]:
+        """The peaks since the last call (children, grandchildren), and start over."""
+        peaks, self.peak_kb = tuple(self.peak_kb), [0, 0]
+        return peaks[0], peaks[1]
 
     def close(self) -> None:
         self._stop.set()
@@ -110,9 +116,10 @@ def main() -> None:
         idle = status_kb(serve.pid)
         print(f"  idle (one status answered): RSS {idle['VmRSS'] / 1024:6.1f} MB")
         print(
-            "  run  length  status     samples  misses  service RSS   HWM [MB]  recorder peak [MB]"
+            "  run  length  status     samples  misses  service RSS   HWM [MB]"
+            "  run process peak  recorder peak [MB]"
         )
-        watch = RecorderWatch(serve.pid)
+        watch = ChildrenWatch(serve.pid)
         rss_mb: list[float] = []
         for n in range(1, args.runs + 1):
             duration_s = args.duration[(n - 1) % len(args.duration)]
@@ -120,10 +127,11 @@ def main() -> None:
             time.sleep(0.2)
             mem = status_kb(serve.pid)
             rss_mb.append(mem["VmRSS"] / 1024)
+            run_kb, recorder_kb = watch.take()
             print(
                 f"  {n:3d}  {duration_s:5g} s {last['status']:9s} {last['samples']:8d} "
                 f"{last['deadline_misses']:7d}  {rss_mb[-1]:11.1f} {mem['VmHWM'] / 1024:10.1f}"
-                f"  {watch.take() / 1024:18.1f}",
+                f"  {run_kb / 1024:16.1f}  {recorder_kb / 1024:18.1f}",
                 flush=True,
             )
         watch.close()

@@ -150,7 +150,10 @@ class RunProcess:
             return "the run's process stopped answering"
         if code < 0:
             return f"the run's process was killed ({signal.Signals(-code).name})"
-        return f"the run's process ended (exit code {code}) before its run did"
+        return (
+            f"the run's process ended (exit code {code}) before its run did; "
+            "HELI_DEBUG=1 heli serve shows its output"
+        )
 
     def close(self) -> None:
         """Let go of the process: one not yet given a run exits, one whose run ended is

@@ -5,6 +5,11 @@ Everything it talks to is injected (the taps of a run, the operator's liveliness
 the config, the log), so it runs the simulator in a test without a network. One run at a time;
 its lock guards the state only and is never held across I/O: a start reserves the slot under
 the lock, opens the plant and looks for its operator outside it, then publishes the run.
+
+A run's loop runs either on a thread of this process (``processes=None``: the plant opened
+here, every tap here) or, in ``heli serve``, in a process of its own
+(:mod:`~heli_service.service.run_process`, which opens the plant and records), so that no
+command's work shares a GIL with it; the manager's calls are the same either way.
 """
 
 from __future__ import annotations
