@@ -376,12 +376,36 @@ def run_processes(service_pid: int) -> list[int]:
     return found
 
 
+def children_of(pid: int) -> list[int]:
+    return [
+        int(child)
+        for task in Path(f"/proc/{pid}/task").iterdir()
+        for child in (task / "children").read_text().split()
+    ]
+
+
+def thread_priorities(pid: int) -> list[int]:
+    """The SCHED_FIFO priority of each thread of ``pid`` (0: normal scheduling)."""
+    found = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
+        rt_priority, policy = int(fields[37]), int(fields[38])  # stat fields 40 and 41
+        found.append(rt_priority if policy == os.SCHED_FIFO else 0)
+    return found
+
+
 def test_a_run_is_in_a_process_of_its_own_whose_death_fails_only_that_run(server, cli_env):
     with client(server.endpoint) as s:
         _, err = ask(s, "start", {"duration_s": 30.0})
         assert err is None
         wait_running(s)
         (pid,) = run_processes(server.proc.pid)  # the spare was taken; the next comes after
+        if os.geteuid() == 0:  # SCHED_FIFO granted (root, as CI)
+            threads = thread_priorities(pid)
+            assert threads.count(50) == 1, threads  # the loop
+            assert threads.count(49) >= 3, threads  # its outbox, inbox and recorder feeder
+            (recorder,) = children_of(pid)
+            assert set(thread_priorities(recorder)) == {0}  # the recorder below them all
         os.kill(pid, signal.SIGKILL)
         last = wait_idle(s, timeout=5.0)["last_run"]
         assert last["status"] == "failed", last

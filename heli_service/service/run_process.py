@@ -37,6 +37,7 @@ from typing import Any, Protocol
 
 from heli_service.errors import HeliError
 from heli_service.run.loop import RunControl
+from heli_service.run.realtime import fifo_priority
 from heli_service.run.result import Event, RunInfo
 from heli_service.run.schema import COLUMN, EventKind
 
@@ -346,26 +347,43 @@ def main(fd: int) -> None:
     conn = Connection(fd)
     from heli_service.core import kernel
     from heli_service.record.writer import Recorder
-    from heli_service.run.loop import discard_taps, run_experiment
-    from heli_service.run.plant import open_plant
+    from heli_service.run import loop, plant  # noqa: F401  # loaded now, not as the run starts
 
-    kernel.compiled_law_step_at()  # loaded now, not as the run starts
+    kernel.compiled_law_step_at()
     try:
         _, info, recording, warnings = conn.recv()
     except (EOFError, OSError):
         return  # not needed after all (the service is shutting down)
-    outbox = _Outbox(conn)
     cfg = info.config
-    taps: list = []
+    try:  # its recorder process is spawned now, at normal priority (below the loop's)
+        recorder = Recorder(recording, flush_interval_s=cfg.recording.flush_interval_s)
+    except HeliError as exc:
+        conn.send(("refused", str(exc)))
+        return
+    # Every thread of this process from here on (the outbox, the inbox, the recorder's feeder)
+    # inherits SCHED_FIFO one below the loop, where granted: each takes this process's GIL,
+    # and one preempted by the service's threads while it holds it makes the loop wait too
+    # (single 1-2 ms stalls at wake-up in a burst of requests, benchmarks/bench_bodies.py).
+    with fifo_priority(cfg.run.realtime_priority - 1):
+        _run(conn, info, warnings, recorder)
+
+
+def _run(
+    conn: Connection, info: RunInfo, warnings: Sequence[tuple[EventKind, str]], recorder
+) -> None:
+    """Open the plant, run the run, tell the service how it ended."""
+    from heli_service.run.loop import discard_taps, run_experiment
+    from heli_service.run.plant import open_plant
+
+    cfg = info.config
+    outbox = _Outbox(conn)
     try:
-        taps = [Recorder(recording, flush_interval_s=cfg.recording.flush_interval_s)]
         driver = open_plant(cfg)
     except HeliError as exc:
-        discard_taps(taps)
+        discard_taps([recorder])
         outbox.put(("refused", str(exc)))
         outbox.close()
         return
-    taps.append(_ServiceTap(outbox))
     control = RunControl()
     control.loop_over = _LoopOver(outbox)
     outbox.put(("started",))
@@ -374,7 +392,7 @@ def main(fd: int) -> None:
         result = run_experiment(
             cfg,
             driver=driver,
-            taps=taps,
+            taps=[recorder, _ServiceTap(outbox)],
             control=control,
             info=info,
             notice=lambda line: outbox.put(("log", line)),
