@@ -101,7 +101,9 @@ class RunProcess:
         try:
             kind, *args = self._conn.recv()
         except (EOFError, OSError):
-            raise RunFailed(self._died()) from None
+            reason = self._died()
+            self.close()
+            raise RunFailed(reason) from None
         if kind != "started":
             self.close()
             raise RunFailed(args[0])

@@ -339,8 +339,7 @@ class RunManager:
             if self._state.current is run:
                 self._state.current = None
         run.end()
-        if self._processes is not None:
-            self._processes.refill()  # the start may have used the spare
+        self._refill()  # the start may have used the spare
 
     def _watch(self, operator: str | None, control: RunControl) -> OperatorWatch | None:
         if operator is None:
@@ -399,8 +398,12 @@ class RunManager:
             self._state.current = None
         self._log(ended_line(last))
         run.end()
-        if self._processes is not None:
-            self._processes.refill()  # the next run's process loads while none is asked for
+        self._refill()  # the next run's process loads while none is asked for
+
+    def _refill(self) -> None:
+        """A spare process for the next run, unless the service is shutting down."""
+        if self._processes is not None and not self._state.closing:
+            self._processes.refill()
 
     def _failed(self, run: CurrentRun, error: str, wall_s: float) -> LastRun:
         """The last run of a loop that raised, or of a run's process that died: the samples it
