@@ -50,6 +50,10 @@ _NOTHING = object()
 #: samples, where ``REQUEST_WORK_S`` of work fits before the loop's next deadline [B, s]
 SMALL_REQUEST_BYTES = 256
 REQUEST_WORK_S = 0.2e-3
+#: rows per message at most: pickling one holds this process's GIL ~1.2 µs per row, and after
+#: a service that read late (a burst beside a busy core) hundreds were queued: one message of
+#: them all held it for ~0.6 ms, where the loop may be waking
+BATCH_ROWS = 32
 
 
 class RunFailed(HeliError):
@@ -261,9 +265,9 @@ class _Outbox:
                 return
             if isinstance(item[0], str):
                 message = item
-            else:  # a row, and every row queued behind it
+            else:  # a row, and the rows queued behind it
                 rows = [item]
-                while True:
+                while len(rows) < BATCH_ROWS:
                     try:
                         more: Any = self._queue.get_nowait()
                     except queue.Empty:
