@@ -87,6 +87,9 @@ class DeviceEmulator:
         self.limits = limits
         self.calibration = calibration or EncoderCalibration()
         self.state = (PITCH_REST_RAD, 0.0, 0.0, 0.0)
+        #: when ``state`` was sampled: the tick it belongs to [device s]; a measurement carries
+        #: it, so the device clock the host differentiates over never runs backwards
+        self.state_s = 0.0
         self.outputs = (0.0, 0.0)
         self.watchdog_s: float | None = None  #: armed by CONFIGURE
         self.estopped = False
@@ -160,6 +163,7 @@ class DeviceEmulator:
             self._watchdog(now)
             self._step()
             tick += 1
+            self.state_s = tick * TICK_S
             self._wait(start, start + tick * TICK_S)
 
     def _wait(self, start: float, deadline: float) -> None:
@@ -258,7 +262,9 @@ class DeviceEmulator:
             p_counts, y_counts = self.calibration.counts(self.state[0], self.state[1])
             self._answer(
                 now,
-                MeasurementMsg(msg.seq, round(now * 1e6), p_counts, y_counts, *self.outputs, flags),
+                MeasurementMsg(
+                    msg.seq, round(self.state_s * 1e6), p_counts, y_counts, *self.outputs, flags
+                ),
                 inject=True,
             )
         elif isinstance(msg, Estop):

@@ -72,6 +72,10 @@ def test_tracks_over_the_pty_with_encoder_quantisation(emulator, tmp_path, cli_e
     assert done.returncode == 0, done.stderr
     run = read_run(target)
     assert run.result["status"] == "completed" and len(run.samples) == 5000
+    # the device's clock, which the law's time is, never runs backwards (a device that caught
+    # up on late ticks once stamped answers with the wall clock and then with tick times:
+    # beside a busy core, up to 45 ms backwards, and the error below grew 10×)
+    assert np.diff(run.column("time_s")).min() >= 0.0
     assert _late_error(run) < 1e-2
     # angles are whole encoder counts from the −40.5° rest position
     counts = (run.column("pitch") - np.radians(-40.5)) * 4096 / (2 * np.pi)
