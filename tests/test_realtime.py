@@ -68,17 +68,17 @@ def test_realtime_thread_sets_and_restores_slack_and_priority():
 @pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="a Linux facility")
 def test_fifo_priority_holds_for_its_block_only_and_asks_nothing_below_1():
     before = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
-    with fifo_priority(0) as granted:
+    with fifo_priority(0) as refused:  # not asked for: nothing changes
         assert (
-            not granted
+            refused == ""
             and (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == before
         )
-    if os.geteuid() != 0:  # refused: the thread stays as it is
-        with fifo_priority(49) as granted:
-            assert not granted and os.sched_getscheduler(0) == before[0]
+    if os.geteuid() != 0:  # refused, with the kernel's reason: the thread stays as it is
+        with fifo_priority(49) as refused:
+            assert refused and os.sched_getscheduler(0) == before[0]
         return
-    with fifo_priority(49) as granted:
-        assert granted
+    with fifo_priority(49) as refused:
+        assert refused == ""
         assert (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority) == (
             os.SCHED_FIFO,
             49,

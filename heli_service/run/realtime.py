@@ -15,7 +15,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 
 _PR_SET_TIMERSLACK = 29
 _PR_GET_TIMERSLACK = 30
@@ -83,59 +83,57 @@ def realtime_thread(priority: int = 0) -> Iterator[str]:
     slack = LIBC.prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0) if LIBC is not None else -1
     if slack > 0:
         LIBC.prctl(_PR_SET_TIMERSLACK, 1, 0, 0, 0)
-    policy = os.sched_getscheduler(0) if hasattr(os, "sched_getscheduler") else None
-    param = os.sched_getparam(0) if policy is not None else None
     fifo = locked = False
-    if priority:
+    with ExitStack() as stack:
+        if priority:
+            why = stack.enter_context(fifo_priority(priority))
+            fifo = not why
+            if why:
+                refused.append(f"SCHED_FIFO ({why})")
+            # On fault: pages stay resident once touched, but nothing is faulted in up front (the
+            # process maps ~1.5 GB; pre-faulting it took 0.5 s idle and seconds beside other load).
+            if LIBC is not None and LIBC.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0:
+                locked = True
+            else:
+                err = ctypes.get_errno() if LIBC is not None else 0
+                refused.append(f"locked memory ({os.strerror(err) if err else 'no mlockall'})")
+        note = (
+            f"run.realtime_priority {priority}: refused {' and '.join(refused)}; needs root, "
+            "CAP_SYS_NICE and CAP_IPC_LOCK, or rtprio and memlock limits (README, Real time); "
+            "the run goes on "
+            + ("at normal priority" if not fifo else "with SCHED_FIFO only")
+            + " (run.realtime_priority = 0 asks for neither)"
+            if refused
+            else ""
+        )
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            fifo = True
-        except (AttributeError, OSError) as exc:
-            refused.append(f"SCHED_FIFO ({getattr(exc, 'strerror', None) or exc})")
-        # On fault: pages stay resident once touched, but nothing is faulted in up front (the
-        # process maps ~1.5 GB; pre-faulting it took 0.5 s idle and seconds beside other load).
-        if LIBC is not None and LIBC.mlockall(_MCL_CURRENT | _MCL_FUTURE | _MCL_ONFAULT) == 0:
-            locked = True
-        else:
-            err = ctypes.get_errno() if LIBC is not None else 0
-            refused.append(f"locked memory ({os.strerror(err) if err else 'no mlockall'})")
-    note = (
-        f"run.realtime_priority {priority}: refused {' and '.join(refused)}; needs root, "
-        "CAP_SYS_NICE and CAP_IPC_LOCK, or rtprio and memlock limits (README, Real time); "
-        "the run goes on "
-        + ("at normal priority" if not fifo else "with SCHED_FIFO only")
-        + " (run.realtime_priority = 0 asks for neither)"
-        if refused
-        else ""
-    )
-    try:
-        yield note
-    finally:
-        if locked and LIBC is not None:
-            LIBC.munlockall()
-        if fifo and policy is not None and param is not None:
-            os.sched_setscheduler(0, policy, param)
-        if slack > 0 and LIBC is not None:
-            LIBC.prctl(_PR_SET_TIMERSLACK, slack, 0, 0, 0)
+            yield note
+        finally:
+            if locked and LIBC is not None:
+                LIBC.munlockall()
+            if slack > 0 and LIBC is not None:
+                LIBC.prctl(_PR_SET_TIMERSLACK, slack, 0, 0, 0)
 
 
 @contextmanager
-def fifo_priority(priority: int) -> Iterator[bool]:
+def fifo_priority(priority: int) -> Iterator[str]:
     """The calling thread at SCHED_FIFO ``priority`` for the block, then as it was before.
 
-    Yields whether it was granted: with ``priority`` < 1, or where the process may not
-    (see :func:`realtime_thread`), the thread stays as it is. Three system calls (~2 µs).
+    Yields "" when granted (or not asked for: ``priority`` < 1, the thread stays as it is),
+    else why the kernel refused it (the process may not: see :func:`realtime_thread`).
+    Three system calls (~2 µs).
     """
+    refused = ""
     granted = False
-    if priority >= 1 and hasattr(os, "sched_setscheduler"):
-        policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
+    if priority >= 1:
         try:
+            policy, param = os.sched_getscheduler(0), os.sched_getparam(0)
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
             granted = True
-        except OSError:
-            pass
+        except (AttributeError, OSError) as exc:  # AttributeError: not a Linux facility here
+            refused = getattr(exc, "strerror", None) or str(exc)
     try:
-        yield granted
+        yield refused
     finally:
         if granted:
             os.sched_setscheduler(0, policy, param)
