@@ -148,7 +148,6 @@ class RunProcess:
             raise RunFailed(self._died()) from None
         finally:
             control.loop_over.set()
-            self.close()
 
     def _died(self) -> str:
         try:
@@ -186,31 +185,35 @@ class ProcessControl(RunControl):
         self._sending = threading.Lock()
 
     def attach(self, process: RunProcess) -> None:
-        """From now on requests go to ``process``; a stop asked for before is sent now."""
+        """From now on requests go to ``process``; what was asked for before is sent now."""
         with self._sending:
             self._process = process
             if self.estopped:
                 process.send(("estop", self.reason))
             elif self.stopping:
                 process.send(("stop", self.reason))
-
-    def _tell(self, message: tuple) -> None:
-        with self._sending:
-            if self._process is not None:
-                self._process.send(message)
+            reference = self.take_reference()
+            if reference is not None:
+                process.send(("reference", reference))
 
     def stop(self, reason: str = "stop requested") -> None:
         with self._sending:
             super().stop(reason)
-        self._tell(("stop", reason))
+            if self._process is not None:
+                self._process.send(("stop", reason))
 
     def estop(self, reason: str = "e-stop") -> None:
         with self._sending:
             super().estop(reason)
-        self._tell(("estop", reason))
+            if self._process is not None:
+                self._process.send(("estop", reason))
 
     def set_reference(self, reference) -> None:
-        self._tell(("reference", reference))
+        with self._sending:
+            if self._process is None:
+                super().set_reference(reference)  # sent on attach
+            else:
+                self._process.send(("reference", reference))
 
 
 class RunProcesses:
