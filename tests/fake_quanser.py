@@ -341,6 +341,7 @@ class FakeCard:
         self.tasks: list[_Task] = []
         self.is_open = False
         self.open_count = 0
+        self.open_times: list[float] = []  #: card time of each open
         self.closed_with_tasks = False
         self.closed_with_watchdog_running = False
         self.refused_io = 0  #: reads and writes refused in watchdog mode
@@ -558,6 +559,7 @@ def _make_hil_class(hardware: FakeQuanserHardware) -> type:
                 raise HILError(ERR_CARD_IN_USE)
             card.is_open = True
             card.open_count += 1
+            card.open_times.append(card.time_s)
             self._card = card
             self._log("open", card_type=card_type, card_identifier=card_identifier)
 

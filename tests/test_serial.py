@@ -279,11 +279,12 @@ def test_serve_runs_on_the_serial_plant(emulator, tmp_path):
 def test_the_rig_check_can_be_rehearsed_on_the_emulator(emulator, tmp_path, cli_env):
     """`heli emulator --rehearse` moves the body as the operator's hand would, and `heli rig
     check --plant serial` runs every step against it without asking for Quanser gains: by
-    hand, the pulses, and the device's own watchdog (before: it asked for the card's gains)."""
+    hand, the pulses, the device's own watchdog, and the closed-loop hold on the device opened
+    afresh, recorded with its soft start (before: it asked for the card's gains)."""
     device = emulator("--rehearse")
     done = subprocess.run(
         [heli_exe(), "rig", "check", "--plant", "serial", "--port", device.port, "--yes"],
-        input="y\n" * 6,
+        input="y\n" * 7,
         capture_output=True,
         text=True,
         timeout=120,
@@ -300,3 +301,10 @@ def test_the_rig_check_can_be_rehearsed_on_the_emulator(emulator, tmp_path, cli_
     assert measured["yaw_quarter_turn_deg"] == pytest.approx(90.0, abs=0.2)
     assert measured["watchdog_output_zero"] == 1.0
     assert "+12.000 V" in log and "(watchdog: no valid command for" in log
+    # the hold: configured again after the watchdog, tracked level, ended as a completed run
+    assert log.count("configured:") == 2 and "(run ended: completed)" in log
+    assert measured["loop_settled_e_pitch_deg"] < 1.0 and measured["loop_settled_e_yaw_deg"] < 1.0
+    run = read_run(tmp_path / record["recording"])
+    assert run.result["status"] == "completed"
+    limit = run.column("u_limit_pitch")
+    assert limit[0] < 0.01 * 24.0 and limit[-1] == 24.0  # the soft start, sample by sample

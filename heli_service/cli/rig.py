@@ -1,4 +1,5 @@
-"""``heli rig check``: commission a Quanser rig (signs, rest angle, motors) before any run."""
+"""``heli rig check``: commission a rig (signs, rest angle, motors, watchdog, a closed-loop
+hold) before any run."""
 
 from __future__ import annotations
 
@@ -16,8 +17,12 @@ from heli_service.cli.common import (
     experiment_config,
     out,
     say_error,
+    say_note,
 )
 from heli_service.errors import ConfigError
+from heli_service.run.rig_check import CheckSettings
+
+DEFAULT = CheckSettings()
 
 rig_app = typer.Typer(help="Commission a rig before controller runs.", no_args_is_help=True)
 
@@ -55,11 +60,13 @@ def check(
             min=0,
             max=24,
         ),
-    ] = 12.0,
-    yaw_pulse_v: Annotated[float, typer.Option(help="Yaw pulse [V].", min=0, max=15)] = 2.0,
+    ] = DEFAULT.pitch_pulse_v,
+    yaw_pulse_v: Annotated[
+        float, typer.Option(help="Yaw pulse [V].", min=0, max=15)
+    ] = DEFAULT.yaw_pulse_v,
     pulse_s: Annotated[
         float, typer.Option(help="Length of each pulse [s].", min=0.01, max=1)
-    ] = 0.3,
+    ] = DEFAULT.pulse_s,
     plant: Annotated[
         str | None,
         typer.Option(
@@ -71,15 +78,28 @@ def check(
     port: Annotated[
         str | None, typer.Option(help="With --plant serial: the device's path.")
     ] = None,
+    loop_s: Annotated[
+        float,
+        typer.Option(
+            help="Length of the closed-loop hold [s], the last step (soft start included).",
+            min=2,
+            max=60,
+        ),
+    ] = DEFAULT.loop_s,
 ) -> None:
-    """Check a Quanser rig by hand and with short motor pulses; remember the result.
+    """Check a rig by hand, with short motor pulses, its watchdog and a closed-loop hold;
+    remember the result.
 
-    Start with the body resting on its stop (the encoders are zeroed there). The result goes
+    Start with the body resting on its stop (the encoders are zeroed there, and again before
+    the hold). The result goes
     to <config>.rig-check.json next to the config (rig-check.json without one); quanser runs
     whose rig and config match no passed check say so.
     """
+    from heli_service.cli.run import recorder_taps
+    from heli_service.run.loop import run_experiment
     from heli_service.run.plant import open_plant
-    from heli_service.run.rig_check import CheckSettings, check_path, remember, run_check
+    from heli_service.run.result import new_run_info
+    from heli_service.run.rig_check import check_path, remember, run_check
 
     if plant not in (None, "quanser", "serial"):
         raise ConfigError(f"heli rig check runs on --plant quanser or serial, not {plant!r}")
@@ -87,14 +107,20 @@ def check(
     if not cfg.plant.kind.hardware:  # the config names no rig: a Quanser card's check
         cfg = experiment_config(config_file, set_, plant="quanser", port=port)
     confirm_hardware(cfg, yes)
-    settings = CheckSettings(pitch_pulse_v=pitch_pulse_v, yaw_pulse_v=yaw_pulse_v, pulse_s=pulse_s)
-    driver = open_plant(cfg)
-    try:
-        result = run_check(driver, cfg, StdinOperator(), settings)
-    finally:
-        driver.close()
+    settings = CheckSettings(
+        pitch_pulse_v=pitch_pulse_v, yaw_pulse_v=yaw_pulse_v, pulse_s=pulse_s, loop_s=loop_s
+    )
+
+    def recorded_hold(loop_cfg, driver):
+        info = new_run_info(loop_cfg, loop_cfg.plant.kind)
+        taps = recorder_taps(loop_cfg, info)
+        return run_experiment(loop_cfg, driver=driver, taps=taps, info=info, notice=say_note)
+
+    result = run_check(lambda: open_plant(cfg), cfg, StdinOperator(), settings, recorded_hold)
     path = check_path(config_file)
     remember(path, cfg, result)
+    if result.recording is not None:
+        out.print(f"closed-loop hold recorded: {result.recording}")
     if not result.passed:
         say_error(f"rig check failed: {result.reason}")
         raise typer.Exit(EXIT_RUN_FAILED)

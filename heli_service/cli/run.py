@@ -44,8 +44,8 @@ from heli_service.cli.common import (
 from heli_service.core.metrics import Outcome
 from heli_service.errors import ConfigError
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
-from heli_service.run.loop import RunControl, run_experiment
-from heli_service.run.result import RunResult, new_run_info
+from heli_service.run.loop import RunControl, Tap, run_experiment
+from heli_service.run.result import RunInfo, RunResult, new_run_info
 from heli_service.run.schema import EventKind, PlantKind, Status
 
 
@@ -58,6 +58,32 @@ def _install_signal_handlers(control: RunControl) -> None:
 
     signal.signal(signal.SIGINT, handle)
     signal.signal(signal.SIGTERM, handle)
+
+
+def recorder_taps(
+    cfg: config_mod.Config,
+    info: RunInfo,
+    record: Path | None = None,
+    stream_urls: tuple[str, ...] = (),
+) -> list[Tap]:
+    """The run's recording as ``cfg.recording`` says (none when disabled): to ``record``, or
+    under ``recording.dir`` by the run's name; also streamed to ``stream_urls``."""
+    if not cfg.recording.enabled:
+        return []
+    from heli_service.record.writer import Recorder  # rerun: ~0.35 s, only to record
+
+    if record is None:
+        folder = Path(cfg.recording.dir)
+        folder.mkdir(parents=True, exist_ok=True)
+        record = folder / info.recording_name
+    return [
+        Recorder(
+            record,
+            flush_interval_s=cfg.recording.flush_interval_s,
+            background=cfg.realtime,
+            stream_urls=stream_urls,
+        )
+    ]
 
 
 def execute(
@@ -85,22 +111,7 @@ def execute(
             say_warning(line)
 
     info = new_run_info(cfg, cfg.plant.kind)
-    taps = []
-    if recording and cfg.recording.enabled:
-        from heli_service.record.writer import Recorder  # rerun: ~0.35 s, only to record
-
-        if record is None:
-            folder = Path(cfg.recording.dir)
-            folder.mkdir(parents=True, exist_ok=True)
-            record = folder / info.recording_name
-        taps.append(
-            Recorder(
-                record,
-                flush_interval_s=cfg.recording.flush_interval_s,
-                background=cfg.realtime,
-                stream_urls=stream_urls,
-            )
-        )
+    taps = recorder_taps(cfg, info, record, stream_urls) if recording else []
     control = RunControl()
     _install_signal_handlers(control)
     progress = Progress(

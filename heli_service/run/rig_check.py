@@ -19,11 +19,19 @@ angle), is checked once before a controller drives it:
    on expiry, and a tristated enable line may float high: then the amplifier stays enabled and
    the card's 0 V analog outputs are the only thing holding the motors at 0 V. Both answers go
    into the check's record; an output that is not 0 V fails the check.
+4. **A closed-loop hold, on confirmation**: the card is opened afresh (the encoders zeroed on
+   the rest again) and the configured law lifts the nose to level and holds yaw where it is,
+   for ``loop_s``, with the soft start (the config's ``safety.soft_start_s``, or the hardware
+   default if the config turned it off): the first run of the rig, judged. It must end
+   completed (no safety trip) with |e| on both axes within ``track_tol_deg`` over its last
+   ``judge_s``; what it measured (the settled errors, the peak voltages) goes into the record,
+   and the run is recorded as any run is.
 
 The result is remembered in a small JSON file next to the config (:func:`check_path`): date,
 card, signs, gains, rest angle; a quanser run whose rig and config match no passed check says
 so (:func:`unchecked_reason`). The CLI (``heli_service/cli/rig.py``) is a thin layer over
-:func:`run_check`; the operator is anything with ``say`` / ``show`` / ``ask``.
+:func:`run_check`; the operator is anything with ``say`` / ``show`` / ``ask``. The same check
+runs against the serial DAQ, and so against ``heli emulator --rehearse``.
 """
 
 from __future__ import annotations
@@ -35,12 +43,18 @@ import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
 
 from drivers.base import Measurement
-from heli_service.config import Config
+from heli_service import config as config_mod
+from heli_service.config import SOFT_START_S, Config
 from heli_service.errors import DriverError
-from heli_service.run.schema import EventKind, PlantKind
+from heli_service.run.schema import EventKind, PlantKind, Status
+
+if TYPE_CHECKING:
+    from heli_service.run.result import RunResult
 
 CHECK_SUFFIX = ".rig-check.json"
 DEFAULT_CHECK_FILE = Path("rig-check.json")  #: where the check of a config-less run lives
@@ -138,6 +152,9 @@ class CheckSettings:
     pulse_moved_deg: float = 0.5  #: a pulse must move its axis at least this much
     settle_s: float = 1.0  #: wait after each pulse for the body to come to rest
     timeout_s: float = 120.0  #: card time a hand move may take
+    loop_s: float = 5.0  #: the closed-loop hold's length: the soft start, the lift, settling
+    judge_s: float = 1.0  #: the hold is judged over its last this long ...
+    track_tol_deg: float = 3.0  #: ... where |e| on both axes must stay within this
 
 
 @dataclass
@@ -147,6 +164,7 @@ class CheckResult:
     passed: bool
     reason: str
     measured: dict[str, float] = field(default_factory=dict)
+    recording: str | None = None  #: the closed-loop hold's recording, if it ran and recorded
 
 
 class CheckFailed(Exception):
@@ -262,107 +280,202 @@ def _pulse(
 
 
 def run_check(
-    driver: Any, cfg: Config, operator: Operator, settings: CheckSettings = CheckSettings()
+    open_driver: Callable[[], Any],
+    cfg: Config,
+    operator: Operator,
+    settings: CheckSettings = CheckSettings(),
+    run_loop: Callable[[Config, Any], RunResult] | None = None,
 ) -> CheckResult:
-    """Commission the rig behind ``driver`` (a Quanser driver opened on ``cfg``; see the module).
+    """Commission the rig that ``open_driver()`` opens (a Quanser or serial driver of ``cfg``;
+    see the module), opening it twice: for the hand moves, pulses and watchdog, then afresh for
+    the closed-loop hold. Each opening zeroes the encoders with the body resting on its stop.
 
-    The driver must have been opened with the body resting on its stop (the encoders are
-    zeroed there). Returns the result; a lost card is a :class:`DriverError`.
+    ``run_loop(loop_cfg, driver)`` runs the hold (by default unrecorded
+    :func:`~heli_service.run.loop.run_experiment`; the CLI records it). Returns the result; a
+    lost card is a :class:`DriverError`.
     """
+    measured: dict[str, float] = {}
+    recording: str | None = None
+    try:
+        driver = open_driver()
+        try:
+            _by_hand_and_pulses(driver, cfg, operator, settings, measured)
+            _watchdog_step(driver, cfg, operator, measured)
+        finally:
+            driver.close()
+        loop_cfg = loop_config(cfg, settings)
+        if not operator.ask(
+            f"6/6 Hands off, body on its rest: a closed-loop hold of {settings.loop_s:g} s now (the"
+            f" {loop_cfg.run.variant} law lifts the nose to level and holds yaw, the voltage"
+            f" limits ramping up over {loop_cfg.soft_start_s:g} s)?"
+        ):
+            raise CheckFailed("the operator did not allow the closed-loop hold")
+        run = _closed_loop(open_driver, loop_cfg, run_loop)
+        recording = run.recording_path
+        _judge_loop(run, settings, operator, measured)
+    except CheckFailed as failed:
+        return CheckResult(False, str(failed), measured, recording)
+    return CheckResult(
+        True,
+        "signs, rest angle, motor directions, the watchdog and a closed-loop hold confirmed",
+        measured,
+        recording,
+    )
+
+
+def _by_hand_and_pulses(
+    driver: Any,
+    cfg: Config,
+    operator: Operator,
+    settings: CheckSettings,
+    measured: dict[str, float],
+) -> None:
+    """Steps 1-4 of the check (the hand moves and the pulses), the driver read at 0 V between."""
     cal = cfg.plant.calibration
     rest = math.radians(cal.pitch_zero_deg)
-    measured: dict[str, float] = {}
     moved = math.radians(settings.moved_deg)
+    with _Hold(driver) as hold:
+        first = hold.next()
+        operator.say(
+            f"armed at 0 V; pitch {_deg(first.pitch):+.1f}° (rest {cal.pitch_zero_deg:+.1f}°),"
+            f" yaw {_deg(first.yaw):+.1f}°"
+        )
+        # 1. pitch by hand: sign and rest angle
+        operator.say(
+            "1/6 Lift the nose by hand to horizontal (a spirit level on the arm) and hold it still."
+        )
+        held = _wait(hold, operator, settings, lambda m: abs(m.pitch - rest) > moved, "pitch lift")
+        measured["pitch_horizontal_deg"] = _deg(held.pitch)
+        if not operator.ask(f"Is the body horizontal now (pitch reads {_deg(held.pitch):+.1f}°)?"):
+            raise CheckFailed("the operator did not confirm the horizontal pose")
+        if held.pitch < rest:
+            raise CheckFailed(
+                f"lifting the nose made pitch fall to {_deg(held.pitch):+.1f}°, below the rest"
+                f" {cal.pitch_zero_deg:+.1f}°: the pitch encoder's sign is wrong; set"
+                f" plant.calibration.pitch_sign = {-cal.pitch_sign}"
+            )
+        if abs(_deg(held.pitch)) > settings.horizontal_tol_deg:
+            actual = cal.pitch_zero_deg - _deg(held.pitch)
+            raise CheckFailed(
+                f"held horizontal, pitch reads {_deg(held.pitch):+.1f}°: this rig rests at"
+                f" about {actual:+.1f}°, not {cal.pitch_zero_deg:+.1f}°; set"
+                f" plant.calibration.pitch_zero_deg = {actual:.1f}"
+            )
+        operator.say("2/6 Put the nose back down on its rest and let go.")
+        back = math.radians(settings.back_tol_deg)
+        _wait(hold, operator, settings, lambda m: abs(m.pitch - rest) < back, "return to rest")
+        # 2. yaw by hand: counts per revolution
+        yaw0 = hold.next().yaw
+        operator.say("3/6 Turn the body by hand a quarter turn (either way) and hold it still.")
+        turned = _wait(
+            hold, operator, settings, lambda m: abs(m.yaw - yaw0) > 3 * moved, "yaw turn"
+        )
+        measured["yaw_quarter_turn_deg"] = _deg(turned.yaw - yaw0)
+        if not operator.ask(
+            f"Is that a quarter turn (yaw reads {_deg(turned.yaw - yaw0):+.1f}°, ±90° expected)?"
+        ):
+            raise CheckFailed(
+                f"a quarter turn read {_deg(turned.yaw - yaw0):+.1f}° of yaw, not ±90°: check"
+                " plant.calibration.yaw_counts_per_rev and the encoder's quadrature (X4)"
+            )
+        operator.say("   Turn it back near where it started and let go.")
+        _wait(hold, operator, settings, lambda m: abs(m.yaw - yaw0) < 3 * back, "yaw return")
+        # 3. pulses: each motor moves its axis the positive way
+        if not operator.ask(
+            f"4/6 Hands off, body on its rest: pulse pitch +{settings.pitch_pulse_v:g} V and yaw"
+            f" +{settings.yaw_pulse_v:g} V for {settings.pulse_s:g} s each now?"
+        ):
+            raise CheckFailed("the operator did not allow the motor pulses")
+        before, after = _pulse(hold, settings, (settings.pitch_pulse_v, 0.0))
+        rise = _deg(after.pitch - before.pitch)
+        measured["pitch_pulse_rise_deg"] = rise
+        operator.say(f"   pitch pulse: {rise:+.1f}°")
+        if rise < settings.pulse_moved_deg:
+            raise CheckFailed(
+                f"+{settings.pitch_pulse_v:g} V on the pitch motor moved pitch {rise:+.1f}°,"
+                " not up: the pitch motor is wired backwards (swap its leads) or its"
+                " amplifier is off or its gain far too low"
+            )
+        before, after = _pulse(hold, settings, (0.0, settings.yaw_pulse_v))
+        turn = _deg(after.yaw - before.yaw)
+        measured["yaw_pulse_turn_deg"] = turn
+        operator.say(f"   yaw pulse: {turn:+.1f}°")
+        if turn < settings.pulse_moved_deg:
+            raise CheckFailed(
+                f"+{settings.yaw_pulse_v:g} V on the yaw motor moved yaw {turn:+.1f}°, not"
+                " the positive way: the yaw motor and encoder disagree (swap the yaw motor's"
+                f" leads, or set plant.calibration.yaw_sign = {-cal.yaw_sign}) or its"
+                " amplifier is off"
+            )
+        if not operator.ask(
+            "5/6 Hands off, a meter (or the amplifier's output LED) ready: stop writing and"
+            " let the watchdog expire now, with 0 V commanded and the amplifier enabled?"
+        ):
+            raise CheckFailed("the operator did not allow the watchdog check")
+
+
+def loop_config(cfg: Config, settings: CheckSettings) -> Config:
+    """The closed-loop hold's run: ``cfg`` holding level pitch and the yaw it starts at for
+    ``loop_s``, with a soft start (the config's, or the hardware default where it has none)."""
+    soft_start_s = cfg.soft_start_s or SOFT_START_S[str(PlantKind.QUANSER)]
+    data = cfg.model_dump(mode="json")
+    for key, value in {
+        "run.duration_s": settings.loop_s,
+        "reference.kind": "hold",
+        "reference.pitch_offset": 0.0,
+        "reference.yaw_offset": 0.0,
+        "safety.soft_start_s": soft_start_s,
+    }.items():
+        data = config_mod.set_path(data, key, value)
+    return config_mod.validate(data, source="the rig check's closed-loop hold")
+
+
+def _closed_loop(
+    open_driver: Callable[[], Any],
+    loop_cfg: Config,
+    run_loop: Callable[[Config, Any], RunResult] | None,
+) -> RunResult:
+    """Step 6's run, on a driver opened afresh (the watchdog step left the first one expired)."""
+    from heli_service.run.loop import run_experiment  # the loop imports what a run needs
+
+    run = run_loop or (lambda c, d: run_experiment(c, driver=d))
+    driver = open_driver()
     try:
-        with _Hold(driver) as hold:
-            first = hold.next()
-            operator.say(
-                f"armed at 0 V; pitch {_deg(first.pitch):+.1f}° (rest {cal.pitch_zero_deg:+.1f}°),"
-                f" yaw {_deg(first.yaw):+.1f}°"
+        return run(loop_cfg, driver)
+    finally:
+        driver.close()
+
+
+def _judge_loop(
+    run: RunResult, settings: CheckSettings, operator: Operator, measured: dict[str, float]
+) -> None:
+    """Step 6's verdict: the hold ran to its end and settled within ``track_tol_deg``."""
+    if len(run.samples):
+        time_s = run.column("time_s")
+        late = time_s >= time_s[-1] - settings.judge_s
+        for axis in ("pitch", "yaw"):
+            measured[f"loop_settled_e_{axis}_deg"] = _deg(
+                float(np.abs(run.column(f"e_{axis}")[late]).max())
             )
-            # 1. pitch by hand: sign and rest angle
-            operator.say(
-                "1/5 Lift the nose by hand to horizontal (a spirit level on the arm) and hold it"
-                " still."
-            )
-            held = _wait(
-                hold, operator, settings, lambda m: abs(m.pitch - rest) > moved, "pitch lift"
-            )
-            measured["pitch_horizontal_deg"] = _deg(held.pitch)
-            if not operator.ask(
-                f"Is the body horizontal now (pitch reads {_deg(held.pitch):+.1f}°)?"
-            ):
-                raise CheckFailed("the operator did not confirm the horizontal pose")
-            if held.pitch < rest:
-                raise CheckFailed(
-                    f"lifting the nose made pitch fall to {_deg(held.pitch):+.1f}°, below the rest"
-                    f" {cal.pitch_zero_deg:+.1f}°: the pitch encoder's sign is wrong; set"
-                    f" plant.calibration.pitch_sign = {-cal.pitch_sign}"
-                )
-            if abs(_deg(held.pitch)) > settings.horizontal_tol_deg:
-                actual = cal.pitch_zero_deg - _deg(held.pitch)
-                raise CheckFailed(
-                    f"held horizontal, pitch reads {_deg(held.pitch):+.1f}°: this rig rests at"
-                    f" about {actual:+.1f}°, not {cal.pitch_zero_deg:+.1f}°; set"
-                    f" plant.calibration.pitch_zero_deg = {actual:.1f}"
-                )
-            operator.say("2/5 Put the nose back down on its rest and let go.")
-            back = math.radians(settings.back_tol_deg)
-            _wait(hold, operator, settings, lambda m: abs(m.pitch - rest) < back, "return to rest")
-            # 2. yaw by hand: counts per revolution
-            yaw0 = hold.next().yaw
-            operator.say("3/5 Turn the body by hand a quarter turn (either way) and hold it still.")
-            turned = _wait(
-                hold, operator, settings, lambda m: abs(m.yaw - yaw0) > 3 * moved, "yaw turn"
-            )
-            measured["yaw_quarter_turn_deg"] = _deg(turned.yaw - yaw0)
-            if not operator.ask(
-                f"Is that a quarter turn (yaw reads {_deg(turned.yaw - yaw0):+.1f}°, ±90° expected)?"
-            ):
-                raise CheckFailed(
-                    f"a quarter turn read {_deg(turned.yaw - yaw0):+.1f}° of yaw, not ±90°: check"
-                    " plant.calibration.yaw_counts_per_rev and the encoder's quadrature (X4)"
-                )
-            operator.say("   Turn it back near where it started and let go.")
-            _wait(hold, operator, settings, lambda m: abs(m.yaw - yaw0) < 3 * back, "yaw return")
-            # 3. pulses: each motor moves its axis the positive way
-            if not operator.ask(
-                f"4/5 Hands off, body on its rest: pulse pitch +{settings.pitch_pulse_v:g} V and yaw"
-                f" +{settings.yaw_pulse_v:g} V for {settings.pulse_s:g} s each now?"
-            ):
-                raise CheckFailed("the operator did not allow the motor pulses")
-            before, after = _pulse(hold, settings, (settings.pitch_pulse_v, 0.0))
-            rise = _deg(after.pitch - before.pitch)
-            measured["pitch_pulse_rise_deg"] = rise
-            operator.say(f"   pitch pulse: {rise:+.1f}°")
-            if rise < settings.pulse_moved_deg:
-                raise CheckFailed(
-                    f"+{settings.pitch_pulse_v:g} V on the pitch motor moved pitch {rise:+.1f}°,"
-                    " not up: the pitch motor is wired backwards (swap its leads) or its"
-                    " amplifier is off or its gain far too low"
-                )
-            before, after = _pulse(hold, settings, (0.0, settings.yaw_pulse_v))
-            turn = _deg(after.yaw - before.yaw)
-            measured["yaw_pulse_turn_deg"] = turn
-            operator.say(f"   yaw pulse: {turn:+.1f}°")
-            if turn < settings.pulse_moved_deg:
-                raise CheckFailed(
-                    f"+{settings.yaw_pulse_v:g} V on the yaw motor moved yaw {turn:+.1f}°, not"
-                    " the positive way: the yaw motor and encoder disagree (swap the yaw motor's"
-                    f" leads, or set plant.calibration.yaw_sign = {-cal.yaw_sign}) or its"
-                    " amplifier is off"
-                )
-            if not operator.ask(
-                "5/5 Hands off, a meter (or the amplifier's output LED) ready: stop writing and"
-                " let the watchdog expire now, with 0 V commanded and the amplifier enabled?"
-            ):
-                raise CheckFailed("the operator did not allow the watchdog check")
-        _watchdog_step(driver, cfg, operator, measured)
-    except CheckFailed as failed:
-        return CheckResult(False, str(failed), measured)
-    return CheckResult(
-        True, "signs, rest angle, motor directions and the watchdog confirmed", measured
+            measured[f"loop_peak_u_{axis}_v"] = float(np.abs(run.column(f"u_{axis}")).max())
+    if run.status is not Status.COMPLETED:
+        raise CheckFailed(
+            f"the closed-loop hold ended {run.status} after {len(run.samples)} samples:"
+            f" {run.reason}"
+        )
+    pitch, yaw = measured["loop_settled_e_pitch_deg"], measured["loop_settled_e_yaw_deg"]
+    operator.say(
+        f"   closed-loop hold: |e| over its last {settings.judge_s:g} s ≤ {pitch:.2f}° pitch,"
+        f" {yaw:.2f}° yaw; peak {measured['loop_peak_u_pitch_v']:.1f} V pitch,"
+        f" {measured['loop_peak_u_yaw_v']:.1f} V yaw"
     )
+    if max(pitch, yaw) > settings.track_tol_deg:
+        raise CheckFailed(
+            f"the closed-loop hold did not settle: over its last {settings.judge_s:g} s |e|"
+            f" reached {pitch:.1f}° on pitch and {yaw:.1f}° on yaw (within"
+            f" {settings.track_tol_deg:g}° expected): check plant.params against this rig"
+            " (masses, lengths, motor constants) and the controller's gains before longer runs"
+        )
 
 
 def _watchdog_step(
@@ -416,6 +529,7 @@ def remember(path: Path, cfg: Config, result: CheckResult, now: dt.datetime | No
         "reason": result.reason,
         "rig": rig_facts(cfg),
         "measured": result.measured,
+        "recording": result.recording,
     }
     path.write_text(json.dumps(record, indent=2) + "\n")
 
