@@ -103,6 +103,11 @@ class Driver(Protocol):
         """Bring the plant to its safe state (0 V on both motors)."""
         ...
 
+    def end(self, how: str) -> None:
+        """The run is over (``how``: its status, e.g. ``"completed"``): 0 V as :meth:`safe`;
+        a device that keeps its own log (the serial DAQ) is told how the run ended."""
+        ...
+
     def close(self) -> None:
         """Release the device; implies :meth:`safe`."""
         ...

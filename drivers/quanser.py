@@ -805,6 +805,10 @@ class QuanserHILDriver:
         self.applied = applied
         return applied
 
+    def end(self, how: str) -> None:
+        """The run is over: 0 V (:meth:`safe`); the card keeps no log to tell."""
+        self.safe()
+
     def safe(self) -> None:
         """Bring both motors to 0 V: written, or else by the card's own watchdog.
 

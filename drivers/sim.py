@@ -144,6 +144,10 @@ class SimPlant:
         self.steps += 1
         return applied
 
+    def end(self, how: str) -> None:
+        """The run is over: 0 V (:meth:`safe`); the simulator keeps no log to tell."""
+        self.safe()
+
     def safe(self) -> None:
         """Command 0 V (the simulated motors stop driving from the next period on)."""
         self.applied = (0.0, 0.0)

@@ -157,6 +157,9 @@ class _RecordingDriver:
         self.safe_calls += 1
         self.inner.safe()
 
+    def end(self, how):
+        self.safe()
+
     def close(self):
         self.inner.close()
 

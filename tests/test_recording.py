@@ -373,3 +373,42 @@ def test_a_live_view_gets_at_most_its_rate_across_blocks():
     assert len(kept) == 300
     np.testing.assert_allclose(times, np.arange(300) * 0.01, atol=1e-9)
     assert len(thin(rows[-5:])) == 0  # a repeated tail adds nothing
+
+
+def test_a_live_view_that_fails_is_dropped_and_the_recording_goes_on(tmp_path, monkeypatch, capsys):
+    """A live view whose stream raises mid-run (here its third block) costs the view only:
+    the file keeps every sample and ends whole, and stderr says once what happened (before:
+    the exception went up through the recorder tap and failed the whole run)."""
+    from heli_service.record import live_stream
+
+    class FailingLive:
+        def __init__(self, run_id, urls):
+            self.blocks = 0
+
+        def properties(self, name, values):
+            pass
+
+        def rows(self, rows):
+            self.blocks += 1
+            if self.blocks == 3:
+                raise RuntimeError("the viewer's proxy went away")
+
+        def event(self, event):
+            pass
+
+        def close(self, timeout_s):
+            raise AssertionError("a dropped view is not closed")
+
+    monkeypatch.setattr(live_stream, "LiveStream", FailingLive)
+    cfg = config.load(overrides={"run.duration_s": 2.0, "recording.block_samples": 250})
+    out = tmp_path / "live.rrd"
+    recorder = Recorder(out, background=False, stream_urls=("rerun+http://127.0.0.1:9/proxy",))
+    result = run_experiment(cfg, taps=[recorder])
+    assert result.status == "completed"
+    run = read_run(out)
+    assert run.result["status"] == "completed" and len(run.samples) == len(result.samples) == 2000
+    warned = [line for line in capsys.readouterr().err.splitlines() if "live view" in line]
+    assert warned == [
+        "warning: the live view failed and is dropped (RuntimeError: the viewer's proxy went"
+        " away); the recording goes on"
+    ]

@@ -16,6 +16,7 @@ import json
 import os
 import struct
 import subprocess
+import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -466,6 +467,7 @@ class StreamWriter:
         self._last_flush = time.monotonic()
         self.rec: rr.RecordingStream | None = None
         self.live: LiveStream | None = None
+        self.live_error: str | None = None  #: why the live view was dropped, if it was
 
     def start(self, props: dict) -> None:
         """Open the file with the dashboard, name and ``heli`` properties, and any live views
@@ -488,14 +490,30 @@ class StreamWriter:
     def rows(self, rows: np.ndarray) -> None:
         """Send a block of rows (a failure is kept and reported by :meth:`finish`)."""
         self._guarded(send_rows, rows)
-        if self.live is not None:
-            self.live.rows(rows)
+        self._to_live(lambda live: live.rows(rows))
 
     def event(self, event: Event) -> None:
         """Send one event (a failure is kept and reported by :meth:`finish`)."""
         self._guarded(send_event, event)
-        if self.live is not None:
-            self.live.event(event)
+        self._to_live(lambda live: live.event(event))
+
+    def _to_live(self, send: Callable[[LiveStream], None]) -> None:
+        """Hand the live view its part; a view that fails is dropped, said once on stderr
+        (the recording and the run go on without it)."""
+        live = self.live
+        if live is None:
+            return
+        try:
+            send(live)
+        except Exception as exc:
+            self.live = None
+            self.live_error = f"{type(exc).__name__}: {exc}"
+            print(
+                f"warning: the live view failed and is dropped ({self.live_error});"
+                " the recording goes on",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def _guarded(self, send: Callable[[rr.RecordingStream, Any], None], item: Any) -> None:
         rec = self.rec
@@ -525,8 +543,8 @@ class StreamWriter:
         """Final properties (None: the run vanished), then flush and close the file (and the
         live views)."""
         assert self.rec is not None
-        if self.live is not None:
-            self.live.close(timeout_s=1.0 if self.error is not None else 10.0)
+        timeout_s = 1.0 if self.error is not None else 10.0
+        self._to_live(lambda live: live.close(timeout_s=timeout_s))
         if self.error is not None:  # close what can be closed, briefly; the error stands
             try:
                 close_stream(self.rec, timeout_s=1.0)

@@ -340,6 +340,7 @@ class _Run:
         blend: Blend | None = None  #: a change of reference under way (bumpless)
         soft_start_s = cfg.soft_start_s
         soft_start = SoftStart(driver.limits)
+        full_limit = soft_start.upper(1.0)  # once: every sample after the ramp records it
         if soft_start_s > 0.0:
             lim = driver.limits
             self.log.emit(
@@ -402,7 +403,7 @@ class _Run:
             else:
                 u = driver.write(out.u_pitch, out.u_yaw)
             end = perf()
-            limit = soft_start.upper(fraction)
+            limit = full_limit if fraction == 1.0 else soft_start.upper(fraction)
             row = sample_row(k, t, m, ref, out, u, limit, start - prev_start, end - start, lateness)
             rows[k] = row
             for publish in sample_taps:
@@ -627,13 +628,13 @@ def _short(value: Any) -> str:
 
 def teardown(driver: Driver, close: bool, how: str = "") -> str:
     """0 V, then (``close``: the loop opened the driver) release it; each step tried whatever
-    failed before. ``how``: how the run ended (its status), for a driver that tells its device
-    (``end(how)``: the serial DAQ's STOP); else 0 V is the driver's :meth:`safe`. Returns what
+    failed before. ``how``: how the run ended (its status: the driver's ``end(how)``, which
+    the serial DAQ tells its device); "" (an e-stop) is the driver's ``safe()``. Returns what
     failed, as one line ("" when nothing did)."""
     errors: list[str] = []
     try:
         try:
-            if how and hasattr(driver, "end"):
+            if how:
                 driver.end(how)
             else:
                 driver.safe()
