@@ -355,7 +355,15 @@ def test_classic_breach_policies_reanchor_and_clamp():
     assert funnel and {ev.data["action"] for ev in funnel} == {"reanchor"}
     step = funnel[0].step
     axis = funnel[0].data["axis"]
-    assert re.column(f"bound_{axis}")[step] == RHO0  # the funnel restarted at ρ0
+    # the re-anchoring sample is judged on the funnel it reached: ρ(t) of the first one, and
+    # |ẽ| at its edge; the next sample is on the new funnel, one period from ρ0
+    rho0, rho_inf, decay = re.info.config.controller_params().classic_funnel()
+    t, period = re.column("time_s"), 1.0 / re.info.config.run.rate_hz
+    bound = re.column(f"bound_{axis}")
+    assert bound[step] == pytest.approx((rho0 - rho_inf) * np.exp(-decay * t[step]) + rho_inf)
+    assert abs(re.column(f"e_{axis}")[step]) >= (1 - 1e-3) * bound[step]
+    assert bound[step + 1] == pytest.approx((rho0 - rho_inf) * np.exp(-decay * period) + rho_inf)
+    assert RHO0 == rho0
     assert np.all(_abs_errors(re) < _bounds(re))
     over = {**NEAR_EDGE, "controller.classic.funnel_policy": "clamp"}
     clamp = run_experiment(config.load(MISMATCH_TOML, over))

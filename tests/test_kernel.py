@@ -18,7 +18,9 @@ import pytest
 from conftest import heli
 
 from drivers.sim import SimPlant
+from heli_service.core import ppc
 from heli_service.core.controller import AdaptiveController
+from heli_service.core.kernel import OUT_FIELDS
 from heli_service.core.reference import RefSample
 
 DATA = Path(__file__).parent / "data"
@@ -46,11 +48,37 @@ def _close(actual: np.ndarray, expected: np.ndarray) -> float:
     return float(np.max(diff))
 
 
+def expected_outputs(name: str, cfg) -> np.ndarray:
+    """The oracle's outputs, with one rule that came after it (issue 24): a sample that
+    re-anchors its axis carries the funnel in force when it was measured (its clock one sample
+    on from the sample before, and the bound and ω of that clock), where the oracle had the
+    new funnel's. Every other output of every sample is the oracle's."""
+    params = cfg.controller_params()
+    inputs, outputs = ORACLE[f"{name}/inputs"], ORACLE[f"{name}/outputs"]
+    expected = outputs.copy()
+    bound_at, omega_at, clock_at = (
+        OUT_FIELDS.index(f) for f in ("bound_pitch", "omega_pitch", "funnel_clock_pitch")
+    )
+    for k, axis, _psi, _e, action in ORACLE[f"{name}/events"].tolist():
+        if ACTIONS[int(action)] not in ("reanchor", "reanchor+clamp"):
+            continue
+        k, axis = int(k), int(axis)
+        clock = np.array([outputs[k - 1, clock_at + axis] + inputs[k, 0] - inputs[k - 1, 0]])
+        if params.variant == "classic_ppc":
+            bound = ppc.classic_original_bound(clock, *params.classic_funnel())[0]
+        else:
+            bound = ppc.original_bound(clock, params.k_m, params.decay, params.vartheta)[0]
+        expected[k, clock_at + axis] = clock[0]
+        expected[k, bound_at + axis] = bound
+        expected[k, omega_at + axis] = ppc.omega_from_bound(bound, params.vartheta)
+    return expected
+
+
 @pytest.mark.parametrize("name,duration_s,settings", CASES, ids=[c[0] for c in CASES])
 def test_kernel_replays_the_oracle_sample_by_sample(name, duration_s, settings):
     """Fed the oracle's inputs, the compiled law gives its outputs and its events."""
-    _cfg, _period, ctrl = _setup(settings, duration_s)
-    inputs, outputs = ORACLE[f"{name}/inputs"], ORACLE[f"{name}/outputs"]
+    cfg, _period, ctrl = _setup(settings, duration_s)
+    inputs, outputs = ORACLE[f"{name}/inputs"], expected_outputs(name, cfg)
     got, events = [], []
     for k, (t, pitch, yaw, pr, yr, *ref) in enumerate(inputs.tolist()):
         out = ctrl.step(t, pitch, yaw, pr, yr, RefSample(*ref))
@@ -76,7 +104,7 @@ def test_kernel_closes_the_same_loop(name, duration_s, settings, with_reference)
     plant = SimPlant(cfg.plant.true_params(), cfg.run.x0, period, limits=cfg.plant.voltage_limits())
     reference = cfg.reference.build()
     code = reference.encoded()
-    inputs, outputs = ORACLE[f"{name}/inputs"], ORACLE[f"{name}/outputs"]
+    inputs, outputs = ORACLE[f"{name}/inputs"], expected_outputs(name, cfg)
     got, controls = [], []
     for _ in range(len(inputs)):
         m = plant.read()

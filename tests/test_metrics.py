@@ -247,3 +247,35 @@ def test_every_metric_has_a_unit_and_the_readme_lists_each_with_it():
         row = re.search(rf"^\| `{name}` \| ([^|]+) \|", section, re.MULTILINE)
         assert row is not None, f"README's Metrics section has no row for {name}"
         assert row.group(1).strip() == unit, name
+
+
+def test_a_sample_past_the_funnel_in_force_counts_though_it_re_anchors():
+    """The mismatched plant from x0 = (-0.7, 3): the law re-anchors yaw 9 times, and 4 of the
+    re-anchoring samples are already past the funnel in force. Each such sample carries the
+    bound it was measured against (the old funnel's, by DESIGN §2's closed form from its clock)
+    and counts against it (before: it carried the new funnel's ∞ and violations_active was 0)."""
+    from heli_service import config
+    from heli_service.run.loop import run_experiment
+    from heli_service.run.schema import EventKind
+
+    cfg = config.load(ROOT / "tests/data/mismatch.toml", {"run.x0": [-0.7, 3.0, 0.0, 0.0]})
+    run = run_experiment(cfg)
+    law = cfg.controller_params()
+    t, e, bound = run.column("time_s"), run.column("e_yaw"), run.column("bound_yaw")
+    steps = [
+        ev.step for ev in run.events if ev.kind is EventKind.FUNNEL and ev.data["axis"] == "yaw"
+    ]
+    assert len(steps) == 9 and t[steps[-1]] == pytest.approx(1.016)
+    start = 0.0
+    for k in steps:
+        old = ppc.original_bound(np.array([t[k] - start]), law.k_m, law.decay, law.vartheta)[0]
+        assert bound[k] == pytest.approx(old, rel=1e-12)  # the funnel it reached
+        new = ppc.original_bound(np.array([t[k + 1] - t[k]]), law.k_m, law.decay, law.vartheta)[0]
+        assert bound[k + 1] == pytest.approx(new, rel=1e-12)  # the new one, from the next sample
+        start = t[k]
+    past = [k for k in steps if abs(e[k]) >= bound[k]]
+    assert len(past) == 4
+    assert max(abs(e[k]) - bound[k] for k in past) == pytest.approx(4e-3, abs=1e-3)
+    yaw = run.metrics["yaw"]
+    assert yaw["violations_active"] == 4
+    assert yaw["time_in_bound_active"] == pytest.approx(1 - 4 / len(t))

@@ -273,13 +273,14 @@ def test_the_funnel_clock_restarts_at_each_re_anchor_event(hard_case):
     assert reanchors["yaw"], "the hard case re-anchors yaw"
     for axis, steps in reanchors.items():
         clock = run.column(f"funnel_clock_{axis}")
-        # recompute the clock from the events alone: time since the last re-anchor (or 0)
+        # recompute the clock from the events alone: time since the last re-anchor (or 0);
+        # the re-anchoring sample is still on the funnel it was measured against
         start = 0.0
         expected = np.empty_like(t)
         for k in range(len(t)):
+            expected[k] = t[k] - start
             if k in steps:
                 start = t[k]
-            expected[k] = t[k] - start
         np.testing.assert_allclose(clock, expected, atol=1e-9)
         # and ω of the funnel in force from that clock, by the closed form of DESIGN §2
         omega = (1 - law.k_m) * np.exp(-law.decay * expected) + law.k_m

@@ -141,11 +141,15 @@ class ControlOutput(NamedTuple):
     u_yaw: float
     e_pitch: float  #: tracking error x1 − x_d [rad]
     e_yaw: float
-    bound_pitch: float  #: funnel half-width I(ω) [rad] (∞ at a funnel start); classic: ρ(t)
+    #: half-width I(ω) [rad] of the funnel ``e`` was measured against (∞ at the run's start; on a
+    #: re-anchoring sample the old funnel's, breached or nearly); classic: ρ(t)
+    bound_pitch: float
     bound_yaw: float
     omega_pitch: float  #: ω = 1/φ of the funnel in force, in (k_m, 1]: finite where I is ∞
     omega_yaw: float  #: (classic: the ω with I(ω) = ρ(t), ``ppc.omega_from_bound``)
-    funnel_clock_pitch: float  #: time since the funnel in force started [s] (0 at a re-anchor)
+    #: time since the funnel ``e`` was measured against started [s] (a re-anchor's new funnel
+    #: shows from the next sample on, as in ``bound`` and ``omega``)
+    funnel_clock_pitch: float
     funnel_clock_yaw: float
     psi_pitch: float  #: Ψ (|Ψ| < 1 inside the funnel); classic: ẽ = e/ρ
     psi_yaw: float

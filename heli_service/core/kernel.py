@@ -402,7 +402,11 @@ def _clamped(
 @jit
 def _surface(law: np.ndarray, state: np.ndarray, axis: int, t: float, e: float):
     """z1, ρ1, ρ2, Ψ (classic: ẽ), bound [rad], action code, Ψ reached for one axis, applying
-    the funnel policy (re-anchoring moves the axis's funnel clock and re-seeds its τ)."""
+    the funnel policy (re-anchoring moves the axis's funnel clock and re-seeds its τ).
+
+    The bound is the one in force when ``e`` was measured: on a sample that re-anchors, the
+    old funnel's (the error that triggered it is judged against it); the new funnel's bound
+    is recorded from the next sample on."""
     start = S_FSTART_P + axis
     limit = 1.0 - law[L_MARGIN]
     policy = int(law[L_POLICY])
@@ -415,6 +419,7 @@ def _surface(law: np.ndarray, state: np.ndarray, axis: int, t: float, e: float):
             return ct.z1, ct.rho1, ct.rho2, ct.ratio, rho, 0, 0.0
         action = policy
         ratio_reached = ct.ratio
+        rho_measured = rho
         if action == REANCHOR:
             state[start] = t
             rho, rho_dot = classic_funnel(0.0, rho0, rho_inf, decay)
@@ -424,7 +429,7 @@ def _surface(law: np.ndarray, state: np.ndarray, axis: int, t: float, e: float):
                 action = REANCHOR_CLAMP
         if abs(ct.ratio) >= limit:  # clamp ẽ at ±limit
             ct = classic_at_ratio(math.copysign(limit, ct.ratio), rho, rho_dot)
-        return ct.z1, ct.rho1, ct.rho2, ct.ratio, rho, action, ratio_reached
+        return ct.z1, ct.rho1, ct.rho2, ct.ratio, rho_measured, action, ratio_reached
     k_m, decay, vartheta = law[L_K_M], law[L_DECAY], law[L_VARTHETA]
     phi, phi_dot = scale(t - state[start], k_m, decay)
     tr = transform(e, phi, phi_dot, vartheta)
@@ -445,6 +450,7 @@ def _surface(law: np.ndarray, state: np.ndarray, axis: int, t: float, e: float):
         )
     action = 0
     psi_reached = 0.0
+    bound_measured = bound_from_omega(1.0 / phi, vartheta)
     if abs(tr.psi) >= limit:
         action = policy
         psi_reached = tr.psi
@@ -457,15 +463,7 @@ def _surface(law: np.ndarray, state: np.ndarray, axis: int, t: float, e: float):
                 action = REANCHOR_CLAMP
         if abs(tr.psi) >= limit:
             tr = _clamped(e, tr.psi, tr.xi, phi, phi_dot, vartheta, limit)
-    return (
-        tr.eta,
-        tr.rho1,
-        tr.rho2,
-        tr.psi,
-        bound_from_omega(1.0 / phi, vartheta),
-        action,
-        psi_reached,
-    )
+    return tr.eta, tr.rho1, tr.rho2, tr.psi, bound_measured, action, psi_reached
 
 
 @jit
@@ -496,6 +494,9 @@ def law_step(
 
     e_p = pitch - ref_pitch
     e_y = yaw - ref_yaw
+    # the funnels the errors are measured against (a re-anchor below starts new ones, which
+    # the recorded clock, ω and bound show from the next sample on)
+    start_p, start_y = state[S_FSTART_P], state[S_FSTART_Y]
     z1_p, rho1_p, rho2_p, psi_p, bound_p, act_p, reached_p = _surface(law, state, 0, t, e_p)
     z1_y, rho1_y, rho2_y, psi_y, bound_y, act_y, reached_y = _surface(law, state, 1, t, e_y)
 
@@ -596,8 +597,8 @@ def law_step(
     out[7] = bound_y
     out[8] = omega_from_bound(bound_p, vartheta)
     out[9] = omega_from_bound(bound_y, vartheta)
-    out[10] = t - state[S_FSTART_P]  # after _surface: a re-anchor at t reads 0
-    out[11] = t - state[S_FSTART_Y]
+    out[10] = t - start_p
+    out[11] = t - start_y
     out[12] = psi_p
     out[13] = psi_y
     out[14] = math.sqrt(norm_sq)

@@ -37,11 +37,18 @@ SIGNALS: tuple[tuple[str, str], ...] = (
     ("yaw_ref", "rad"),
     ("e_pitch", "rad"),
     ("e_yaw", "rad"),
-    ("bound_pitch", "rad, funnel half-width I(ω) (classic_ppc: ρ(t)); inf at a funnel start"),
+    (
+        "bound_pitch",
+        "rad, half-width I(ω) (classic_ppc: ρ(t)) of the funnel e was measured against; inf at"
+        " t = 0",
+    ),
     ("bound_yaw", "rad"),
     ("omega_pitch", "ω of the funnel in force, in (k_m, 1]; 1 where the bound is inf"),
     ("omega_yaw", ""),
-    ("funnel_clock_pitch", "s since the funnel in force started (0 at a re-anchor)"),
+    (
+        "funnel_clock_pitch",
+        "s since the funnel in force started (a re-anchor's new one from the next sample)",
+    ),
     ("funnel_clock_yaw", "s"),
     ("v_pitch", "V, before saturation"),
     ("v_yaw", "V"),
