@@ -337,14 +337,43 @@ def test_classic_breach_aborts_by_default():
     has no global property to fall back on, so the default is a safe stop."""
     r = run_experiment(config.load(MISMATCH_TOML, NEAR_EDGE))
     assert r.status == "tripped" and r.reason == (
-        "funnel reached with controller.classic.funnel_policy = abort"
+        "pitch (e/ρ = -0.9991, e = -0.442 rad) reached the funnel at 0.090 s"
+        " (controller.classic.funnel_policy = abort)"
     )
     funnel = [ev for ev in r.events if ev.kind == "funnel"]
     assert [ev.data["action"] for ev in funnel] == ["abort"]
     ev = funnel[0]
     ratio = ev.data["error_rad"] / _classic_rho(ev.time_s)
     assert ev.data["psi"] == pytest.approx(ratio, rel=1e-9) and abs(ratio) >= 1 - 1e-3
-    assert len(r.samples) == ev.step  # the breaching sample applied nothing
+    # the sample that reached the funnel is the run's last, and applied nothing
+    assert len(r.samples) == ev.step + 1
+    assert (r.column("u_pitch")[-1], r.column("u_yaw")[-1]) == (0.0, 0.0)
+    assert r.column("e_pitch")[-1] == ev.data["error_rad"]
+
+
+def test_an_aborted_run_counts_the_sample_that_left_the_funnel():
+    """classic_ppc on a heavy, weak-thrust plant from (0.45, -0.45) at ±1 rad/s: yaw leaves
+    its funnel at sample 28 (e/ρ = -1.001) and the abort policy stops the run there. That
+    sample is stored (at 0 V) and counted outside both funnels, whichever loop runs it (before:
+    it was never stored, and the run reported time_in_bound 1.0 and 0 violations)."""
+    for realtime in (False, True):  # the compiled closed loop, the per-sample loop
+        over = {
+            "run.variant": "classic_ppc",
+            "run.x0": [0.45, -0.45, 1.0, -1.0],
+            "plant.scale.m": 1.15,
+            "plant.scale.Kpp": 0.85,
+            "plant.scale.Kyy": 0.85,
+            "run.realtime": realtime,
+            "run.duration_s": 0.2,
+        }
+        r = run_experiment(config.load(overrides=over))
+        assert r.status == "tripped" and r.outcome == "lost"
+        assert r.reason.startswith("yaw (e/ρ = -1.0010") and "funnel_policy = abort" in r.reason
+        assert len(r.samples) == 29
+        assert abs(r.column("e_yaw")[-1]) > r.column("bound_yaw")[-1]
+        yaw = r.metrics["yaw"]
+        assert yaw["violations"] == 1 and yaw["violations_active"] == 1
+        assert yaw["time_in_bound"] == pytest.approx(28 / 29)
 
 
 def test_classic_breach_policies_reanchor_and_clamp():

@@ -883,8 +883,9 @@ def closed_loop(
     safety limits |pitch|, |yaw| [rad]. Row k − first of ``rows`` gets sample k in the
     columns ``columns`` gives for :data:`ROW_FIELDS`; ``events`` (2·count, EVENT_WIDTH)
     the funnel events. Returns (samples done, events written, LOOP_* status): it stops
-    before storing a sample whose measurement leaves the envelope or is not finite, whose
-    control is not finite, or whose funnel event asks to abort (its events are written).
+    before storing a sample whose measurement leaves the envelope or is not finite or whose
+    control is not finite, and after storing (at 0 V) one whose funnel event asks to abort:
+    the sample that reached the funnel is in the run.
     """
     nodes = int(law[L_NODES])
     out = state[STATE_WIDTH + 3 * nodes :]
@@ -916,17 +917,19 @@ def closed_loop(
                 events[n_events, 3] = out[O_EVENT + 3 * axis + 1]
                 events[n_events, 4] = out[O_EVENT + 3 * axis + 2]
                 n_events += 1
-        if out[O_ABORT] != 0.0:
-            return i, n_events, LOOP_ABORT
-        if not (math.isfinite(out[0]) and math.isfinite(out[1])):
+        abort = out[O_ABORT] != 0.0
+        if not abort and not (math.isfinite(out[0]) and math.isfinite(out[1])):
             return i, n_events, LOOP_NOT_FINITE
-        u_p, u_y = out[2], out[3]
-        if u_p != u_p:
-            u_p = 0.0
-        if u_y != u_y:
-            u_y = 0.0
-        u_p = min(max(u_p, limits[0]), limits[1])
-        u_y = min(max(u_y, limits[2]), limits[3])
+        if abort:  # a safe stop: the sample that reached the funnel is stored, at 0 V
+            u_p, u_y = 0.0, 0.0
+        else:
+            u_p, u_y = out[2], out[3]
+            if u_p != u_p:
+                u_p = 0.0
+            if u_y != u_y:
+                u_y = 0.0
+            u_p = min(max(u_p, limits[0]), limits[1])
+            u_y = min(max(u_y, limits[2]), limits[3])
         row = rows[i]
         values = (
             float(k),
@@ -957,6 +960,8 @@ def closed_loop(
         )
         for c in range(len(values)):
             row[columns[c]] = values[c]
+        if abort:
+            return i + 1, n_events, LOOP_ABORT
         for _ in range(substeps):
             pitch, yaw, pitch_rate, yaw_rate = rk4_step(
                 plant_model, pitch, yaw, pitch_rate, yaw_rate, u_p, u_y, h

@@ -17,14 +17,14 @@ import traceback
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import ExitStack, contextmanager
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, NoReturn, Protocol
 
 import numpy as np
 
 from drivers.base import Driver
 from drivers.sim import SimPlant
 from heli_service.config import Config
-from heli_service.core.controller import AdaptiveController, ControlOutput, FunnelEvent
+from heli_service.core.controller import AdaptiveController, FunnelEvent
 from heli_service.core.model import AXES
 from heli_service.core.reference import Blend, ReferenceChange, RefSample
 from heli_service.errors import DriverError, Infeasible, SafetyTrip
@@ -308,6 +308,7 @@ class _Run:
         self.done = 0
         self.misses = 0
         self.wall_start = time.perf_counter()
+        self._last_funnel: list[FunnelEvent] = []  #: the funnel events of the last sample with any
 
     def last_time_s(self) -> float:
         """The time of the last sample taken [s] (0 before the first)."""
@@ -391,12 +392,13 @@ class _Run:
                 if blend.over(t):
                     blend = None
             if out.events:
-                self._funnel(k, out)
-            if not (math.isfinite(out.v_pitch) and math.isfinite(out.v_yaw)):
+                self._funnel_events(k, out.events)
+            abort = out.abort  # this sample reached the funnel: stored at 0 V, then the stop
+            if not abort and not (math.isfinite(out.v_pitch) and math.isfinite(out.v_yaw)):
                 raise SafetyTrip("controller output is not finite (NaN or inf)")
             # the limits ramp from 0 over the soft start: a fraction t / soft_start_s
             fraction = t / soft_start_s if t < soft_start_s else 1.0
-            if estop:
+            if estop or abort:
                 u = driver.write(0.0, 0.0)
             elif fraction < 1.0:
                 u = driver.write(*soft_start.clamp(out.u_pitch, out.u_yaw, fraction))
@@ -414,6 +416,8 @@ class _Run:
             if estop:
                 self._estopped(k, t)
                 break
+            if abort:
+                self._abort(k, t, out.events)
             if realtime and lateness + (end - start) > period:
                 self.misses += 1
                 self.supervisor.deadline_missed(t)
@@ -481,12 +485,14 @@ class _Run:
                 self._funnel_events,
                 k,
                 pacer.period_s,
+                aborted=status == kernel.LOOP_ABORT,
             )
             k += done
             self.done = k
             control.samples_done, control.time_s = k, self.last_time_s()
             if status == kernel.LOOP_ABORT:
-                self._abort()
+                last = k - 1
+                self._abort(last, float(rows[last, COLUMN["time_s"]]), self._last_funnel)
             if status == kernel.LOOP_MEASUREMENT:
                 self.supervisor.check_measurement(*driver.state)  # raises: the same message
                 raise SafetyTrip("measurement left the envelope")  # (unreachable: checked)
@@ -520,19 +526,24 @@ class _Run:
         self.status, self.reason = Status.ESTOPPED, self.control.reason
         self.log.emit(step, time_s, EventKind.ESTOP, f"e-stop: {self.control.reason}; 0 V applied")
 
-    def _funnel(self, step: int, out: ControlOutput) -> None:
-        """Log the sample's funnel events; SafetyTrip when the policy says abort."""
-        self._funnel_events(step, out.events)
-        if out.abort:
-            self._abort()
-
-    def _abort(self) -> None:
+    def _abort(self, step: int, time_s: float, events: Sequence[FunnelEvent]) -> NoReturn:
+        """The funnel policy is abort and sample ``step`` (stored, at 0 V) reached the funnel:
+        the SafetyTrip that ends the run, saying where."""
         classic = self.cfg.run.variant is Variant.CLASSIC_PPC
         key = "controller.classic.funnel_policy" if classic else "controller.funnel_policy"
-        raise SafetyTrip(f"funnel reached with {key} = abort")
+        closeness = "e/ρ" if classic else "Ψ"
+        where = " and ".join(
+            f"{ev.axis} ({closeness} = {ev.psi:+.4f}, e = {ev.error_rad:+.3f} rad)"
+            for ev in events
+            if ev.action == "abort"
+        )
+        raise SafetyTrip(
+            f"{where or 'the error'} reached the funnel at {time_s:.3f} s ({key} = abort)"
+        )
 
     def _funnel_events(self, step: int, events: Sequence[FunnelEvent]) -> None:
-        """Log funnel events of sample ``step``."""
+        """Log funnel events of sample ``step`` (kept as the last: an abort names them)."""
+        self._last_funnel = list(events)
         classic = self.cfg.run.variant is Variant.CLASSIC_PPC
         closeness = "e/ρ" if classic else "Ψ"
         for ev in events:

@@ -111,10 +111,13 @@ def replay_events(
     funnel_events: Callable[[int, list], None],
     first: int,
     period_s: float,
+    aborted: bool = False,
 ) -> None:
     """Log a block's funnel events and saturation changes in per-sample order: at each step
     its funnel events, then pitch's then yaw's saturation change (``saturation_axis`` is
-    SaturationWatch's per-axis check; ``saturated`` its state before the block)."""
+    SaturationWatch's per-axis check; ``saturated`` its state before the block). ``aborted``:
+    the block's last row is the sample that aborted the run at 0 V, which has funnel events
+    but no saturation of its own (as in the per-sample loop)."""
     from heli_service.core.controller import FunnelEvent
     from heli_service.core.kernel import ACTIONS
 
@@ -125,8 +128,9 @@ def replay_events(
         event = FunnelEvent(AXES[int(axis)], k * period_s, psi, error, ACTIONS[int(code)])
         by_step.setdefault(k, []).append(event)
     changes: dict[int, list[str]] = {}
+    controlled = rows[:-1] if aborted else rows
     for axis in AXES:
-        v, u = rows[:, COLUMN[f"v_{axis}"]], rows[:, COLUMN[f"u_{axis}"]]
+        v, u = controlled[:, COLUMN[f"v_{axis}"]], controlled[:, COLUMN[f"u_{axis}"]]
         now = v != u
         before = np.concatenate(([saturated[axis]], now[:-1]))
         for i in np.flatnonzero(now != before).tolist():
