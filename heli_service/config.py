@@ -32,7 +32,13 @@ from drivers.calibration import (
 )
 from drivers.quanser import CARDS, QuanserCard
 from drivers.sim import Realism, VelocitySource
-from heli_service.core.controller import ClassicFunnel, ControllerParams, FunnelPolicy, Variant
+from heli_service.core.controller import (
+    Allocation,
+    ClassicFunnel,
+    ControllerParams,
+    FunnelPolicy,
+    Variant,
+)
 from heli_service.core.metrics import DEFAULT_SETTLING_BAND_RAD
 from heli_service.core.model import HeliParams
 from heli_service.core.reference import Hold, Reference, Sine, Steps
@@ -301,6 +307,8 @@ class ControllerConfig(_Section):
     gain_floor: Annotated[float, Field(gt=0, le=1)] = _SEED.gain_floor
     funnel_policy: FunnelPolicy = _SEED.funnel_policy
     funnel_margin: Annotated[float, Field(gt=0, lt=0.5)] = _SEED.funnel_margin
+    #: ``seed`` (the paper's v = (P H)⁻¹ rhs) or ``saturation_aware`` (README: allocation)
+    allocation: Allocation = _SEED.allocation
     model: ModelParams = ModelParams()
     classic: ClassicConfig = ClassicConfig()
 

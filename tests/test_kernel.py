@@ -82,7 +82,7 @@ def test_kernel_replays_the_oracle_sample_by_sample(name, duration_s, settings):
     got, events = [], []
     for k, (t, pitch, yaw, pr, yr, *ref) in enumerate(inputs.tolist()):
         out = ctrl.step(t, pitch, yaw, pr, yr, RefSample(*ref))
-        got.append((*out[:17], float(out.abort)))
+        got.append((*out[:17], float(out.abort)))  # the oracle's: all but v_cross
         events += [
             (k, ("pitch", "yaw").index(e.axis), e.psi, e.error_rad, ACTIONS.index(e.action))
             for e in out.events
@@ -221,7 +221,7 @@ def test_a_realtime_run_that_compiles_does_it_before_its_first_deadline(tmp_path
 
 
 def test_a_step_returns_a_control_output_of_plain_floats_in_the_kernels_order():
-    """The kernel returns ControlOutput's fields as one tuple (out[0:17], no events, no
+    """The kernel returns ControlOutput's fields as one tuple (out[0:19], no events, no
     abort): their order is OUT_FIELDS', they are Python floats, and the slots agree."""
     from heli_service.core import kernel
     from heli_service.core.controller import ControlOutput

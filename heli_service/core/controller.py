@@ -41,6 +41,7 @@ from heli_service.core.model import AXES, HeliParams
 from heli_service.core.reference import RefSample
 
 FunnelPolicy = Literal["reanchor", "clamp", "abort"]
+Allocation = Literal["seed", "saturation_aware"]
 NN_INPUTS = 10
 
 
@@ -94,6 +95,9 @@ class ControllerParams:
     variant: Variant = Variant.PPC  #: which law (see :class:`Variant`)
     funnel_policy: FunnelPolicy = "reanchor"  #: the global law's (``classic`` has its own)
     funnel_margin: float = 1e-3  #: |Ψ| (or |ẽ|) ≥ 1 − margin counts as reaching the funnel
+    #: how v is solved from both axes' demands: ``seed`` (v = (P H)⁻¹ rhs, the paper's) or
+    #: ``saturation_aware`` (an axis over its limit counts at its limit in the other's row)
+    allocation: Allocation = "seed"
     model: HeliParams = field(default_factory=HeliParams)  #: the controller's nominal model
     classic: ClassicFunnel = field(default_factory=ClassicFunnel)  #: the ``classic_ppc`` funnel
 
@@ -156,6 +160,10 @@ class ControlOutput(NamedTuple):
     weight_norm: float  #: ‖Ŵ‖_F after this sample's update
     xi_hat_pitch: float  #: Ξ̂ after this sample's update
     xi_hat_yaw: float
+    #: the decoupling share of v [V]: the part of v_pitch that cancels the yaw input's coupling
+    #: through P (−P12 h_y v_y / (P11 h_p), v_y as the allocation counts it), and vice versa
+    v_cross_pitch: float
+    v_cross_yaw: float
     events: tuple[FunnelEvent, ...]  #: funnel events of this sample (usually empty)
     abort: bool  #: the ``abort`` policy asks the loop for a safe stop
 
@@ -276,7 +284,7 @@ class AdaptiveController:
     def _with_events(self, control: tuple, t: float) -> ControlOutput:
         """The output of a step whose slots hold a funnel event, with its events and abort."""
         events, abort = control_events(self._out.tolist(), t)
-        return _new(ControlOutput, (*control[:17], events, abort))
+        return _new(ControlOutput, (*control[:-2], events, abort))
 
 
 #: ControlOutput._make without its length check: the kernel returns exactly its fields

@@ -50,6 +50,9 @@ UNGUARDED = 0
 VARIANT_CODE = {"ppc": 0, "no_ppc": 1, "classic_ppc": 2}
 PPC, NO_PPC, CLASSIC_PPC = 0, 1, 2
 REANCHOR, REANCHOR_CLAMP, CLAMP, ABORT = 1, 2, 3, 4
+#: how v is solved from the two axes' demands (``controller.allocation``)
+ALLOCATION_CODE = {"seed": 0, "saturation_aware": 1}
+SEED_ALLOCATION, SATURATION_AWARE = 0, 1
 
 # law scalars
 (
@@ -78,8 +81,9 @@ REANCHOR, REANCHOR_CLAMP, CLAMP, ABORT = 1, 2, 3, 4
     L_XI_GAIN,
     L_INV_WIDTH,
     L_NODES,
-) = range(25)
-LAW_WIDTH = 25
+    L_ALLOCATION,
+) = range(26)
+LAW_WIDTH = 26
 
 # state scalars
 S_XI_P, S_XI_Y, S_TAU_P, S_TAU_Y, S_TAU_SET, S_VPREV_P, S_VPREV_Y, S_FSTART_P, S_FSTART_Y = range(9)
@@ -104,9 +108,11 @@ OUT_FIELDS = (
     "weight_norm",
     "xi_hat_pitch",
     "xi_hat_yaw",
+    "v_cross_pitch",
+    "v_cross_yaw",
 )
 O_ABORT = len(OUT_FIELDS)  # 1.0 when the abort policy asks for a safe stop
-assert O_ABORT == 17  # _returned boxes out[0:17], one by one
+assert O_ABORT == 19  # _returned boxes out[0:19], one by one
 #: per axis (pitch, yaw): action code (0: no event), Ψ (classic: ẽ) reached, error [rad]
 O_EVENT = O_ABORT + 1
 OUT_WIDTH = O_EVENT + 6
@@ -568,6 +574,22 @@ def law_step(
     det = p11 * p22 - p12 * p21
     v_p = (p22 * rhs_p - p12 * rhs_y) / (det * h_p)
     v_y = (p11 * rhs_y - p21 * rhs_p) / (det * h_y)
+    # each axis's voltage as the other axis's row of P H v = rhs counts it
+    used_p, used_y = v_p, v_y
+    if int(law[L_ALLOCATION]) == SATURATION_AWARE:
+        over_p = abs(v_p) > u_max_p
+        over_y = abs(v_y) > u_max_y
+        if over_p or over_y:
+            # an axis asked for more than its limit gets only the limit: the other axis
+            # cancels the coupling of that, not of a demand no amplifier can give
+            used_p, used_y = _sat(v_p, u_max_p), _sat(v_y, u_max_y)
+            if over_y:
+                v_p = (rhs_p - p12 * h_y * used_y) / (p11 * h_p)
+            if over_p:
+                v_y = (rhs_y - p21 * h_p * used_p) / (p22 * h_y)
+    # the decoupling share: the part of each axis's v that cancels the other's input
+    cross_p = -p12 * h_y * used_y / (p11 * h_p)
+    cross_y = -p21 * h_p * used_p / (p22 * h_y)
     state[S_VPREV_P] = v_p
     state[S_VPREV_Y] = v_y
 
@@ -604,6 +626,8 @@ def law_step(
     out[14] = math.sqrt(norm_sq)
     out[15] = state[S_XI_P]
     out[16] = state[S_XI_Y]
+    out[17] = cross_p
+    out[18] = cross_y
     out[O_ABORT] = 1.0 if int(law[L_POLICY]) == ABORT and (act_p or act_y) else 0.0
     out[O_EVENT] = act_p
     out[O_EVENT + 1] = reached_p
@@ -621,8 +645,9 @@ def _returned(state: np.ndarray, nodes: int):
     caller reads them). The closed loop reads the slots instead."""
     out = state[STATE_WIDTH + 3 * nodes :]
     control = (
-        out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8],
-        out[9], out[10], out[11], out[12], out[13], out[14], out[15], out[16], (), False,
+        out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8], out[9],
+        out[10], out[11], out[12], out[13], out[14], out[15], out[16], out[17], out[18],
+        (), False,
     )  # fmt: skip
     return control, out[O_EVENT] != 0.0 or out[O_EVENT + 3] != 0.0
 
@@ -664,6 +689,7 @@ def law_parameters(params, period_s: float) -> np.ndarray:
     scalars[L_XI_GAIN] = period_s * params.psi_xi
     scalars[L_INV_WIDTH] = inv_width
     scalars[L_NODES] = params.nodes
+    scalars[L_ALLOCATION] = ALLOCATION_CODE[params.allocation]
     return np.concatenate(
         (
             scalars,
@@ -854,6 +880,8 @@ ROW_FIELDS = (
     "xi_hat_yaw",
     "psi_pitch",
     "psi_yaw",
+    "v_cross_pitch",
+    "v_cross_yaw",
 )
 
 
@@ -957,6 +985,8 @@ def closed_loop(
             out[16],
             out[12],
             out[13],
+            out[17],
+            out[18],
         )
         for c in range(len(values)):
             row[columns[c]] = values[c]

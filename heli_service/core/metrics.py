@@ -67,6 +67,11 @@ METRIC_TABLE: tuple[tuple[str, str, str], ...] = (
     ("saturated_fraction", "1", "fraction of samples where U ≠ v"),
     ("max_abs_v", "V", "max |v|, the control before saturation"),
     ("max_abs_u", "V", "max |U|, the control applied"),
+    (
+        "max_abs_v_cross",
+        "V",
+        "max |decoupling share of v|: what v spent cancelling the other axis's input",
+    ),
 )
 
 METRIC_NAMES: tuple[str, ...] = tuple(name for name, _, _ in METRIC_TABLE)
@@ -168,6 +173,7 @@ def axis_metrics(
     period_s: float,
     settling_band_rad: float = DEFAULT_SETTLING_BAND_RAD,
     law_uses_psi: bool = True,
+    v_cross: np.ndarray | None = None,
 ) -> dict[str, float]:
     """The :data:`METRIC_NAMES` of one axis, in that order.
 
@@ -194,6 +200,8 @@ def axis_metrics(
     law_uses_psi:
         The law works on Ψ (global PPC; conventional PPC records e/ρ there); False for the
         ablation, whose closest approach to the funnel is max |e|/I.
+    v_cross:
+        The decoupling share of v [V] (None, or NaN: a recording from before it was recorded).
     """
     t = np.asarray(time_s, dtype=float)
     e = np.asarray(error, dtype=float)
@@ -241,6 +249,9 @@ def axis_metrics(
         "saturated_fraction": float(np.mean(np.abs(v - u) > 1e-9)) if n else 0.0,
         "max_abs_v": _max(np.abs(v)),
         "max_abs_u": _max(np.abs(u)),
+        "max_abs_v_cross": (
+            math.nan if v_cross is None or n == 0 else _max(np.abs(np.asarray(v_cross, float)))
+        ),
     }
 
 
@@ -258,9 +269,11 @@ def run_metrics(
     period_s: float,
     settling_band_rad: float = DEFAULT_SETTLING_BAND_RAD,
     law_uses_psi: bool = True,
+    v_cross: np.ndarray | None = None,
 ) -> dict[str, dict[str, float]]:
     """``{"pitch": {...}, "yaw": {...}}`` from (n, 2) arrays of e, I, v, U, the original
-    funnel's I and Ψ (see :func:`axis_metrics`); ``original_bounds`` may be (n,) for both axes.
+    funnel's I, Ψ and (optionally) v's decoupling share (see :func:`axis_metrics`);
+    ``original_bounds`` may be (n,) for both axes.
     """
     original = np.asarray(original_bounds, dtype=float)
     if original.ndim == 1:
@@ -279,6 +292,7 @@ def run_metrics(
             period_s=period_s,
             settling_band_rad=settling_band_rad,
             law_uses_psi=law_uses_psi,
+            v_cross=None if v_cross is None else v_cross[:, i],
         )
         for i, axis in enumerate(AXES)
     }

@@ -85,6 +85,14 @@ ENTITY_TABLE: tuple[Entity, ...] = (
         (-72.0, 72.0),
     ),
     Entity(
+        "control/v_cross",
+        ("v_cross_pitch", "v_cross_yaw"),
+        ("v_p from yaw", "v_y from pitch"),
+        (PITCH_COLOR, YAW_COLOR),
+        "(c') decoupling share of v [V]: what each axis's v spends on the other's input",
+        (-72.0, 72.0),
+    ),
+    Entity(
         "control/u",
         ("u_pitch", "u_yaw"),
         ("U_p", "U_y"),

@@ -212,6 +212,7 @@ def metrics_of(
         period_s=1.0 / cfg.run.rate_hz,
         settling_band_rad=cfg.run.settling_band_rad,
         law_uses_psi=cfg.run.variant is not Variant.NO_PPC,  # classic: Ψ is e/ρ
+        v_cross=pair("v_cross"),
     )
 
 
