@@ -409,3 +409,68 @@ def test_u_max_follows_the_plants_limits_in_the_loop():
     v, u = r.column("v_yaw"), r.column("u_yaw")
     assert np.abs(v).max() > 10.0  # the transient asks for more
     np.testing.assert_array_equal(u, np.clip(v, -10.0, 10.0))
+
+
+def _decoupling_share(r, allocation: str) -> np.ndarray:
+    """v_cross_pitch recomputed from the recorded samples: −(P12/P11)(h_y/h_p)·v_yaw as the
+    allocation counts v_yaw (at its limit where saturation_aware finds it over), with P from
+    the controller's model at the measured state and H the secant slopes of the previous v."""
+    params = r.info.config.controller_params()
+    model = kernel.model_array(params.model)
+    u_max_p, u_max_y = params.u_max
+    v_p, v_y = r.column("v_pitch"), r.column("v_yaw")
+    prev_p, prev_y = np.r_[0.0, v_p[:-1]], np.r_[0.0, v_y[:-1]]
+    expected = np.empty(len(v_p))
+    for k in range(len(v_p)):
+        _, _, p11, p12, _, _ = kernel.drift_and_gain(
+            model, r.column("pitch")[k], r.column("pitch_rate")[k], r.column("yaw_rate")[k]
+        )
+        h_p = kernel.secant_slope(prev_p[k], u_max_p, params.gain_floor)
+        h_y = kernel.secant_slope(prev_y[k], u_max_y, params.gain_floor)
+        yaw = v_y[k]
+        if allocation == "saturation_aware" and abs(yaw) > u_max_y:
+            yaw = math.copysign(u_max_y, yaw)
+        expected[k] = -p12 * h_y * yaw / (p11 * h_p)
+    return expected
+
+
+@pytest.mark.parametrize("variant", ["ppc", "no_ppc"])
+def test_the_saturation_aware_allocation_keeps_yaws_lost_demand_out_of_pitch(variant):
+    """From x0 = (0.2105, −1.7368) the seed's solve puts up to −4.3e4 V of yaw's demand into
+    v_pitch and ppc trips the pitch envelope; saturation_aware counts yaw at its 24 V there,
+    its share of v_pitch stays under 1 V, and both variants track. The recorded share is v's
+    decomposition, recomputed from the samples for each allocation."""
+    over = {"run.x0": [0.2105, -1.7368, 0.2, 0.2], "run.variant": variant, "run.duration_s": 3.0}
+    seed = run_experiment(config.load(overrides=over))
+    aware = run_experiment(
+        config.load(overrides={**over, "controller.allocation": "saturation_aware"})
+    )
+    assert aware.status == "completed"
+    assert np.abs(aware.column("e_pitch")[aware.column("time_s") >= 2.5]).max() < 1e-2
+    assert np.abs(aware.column("v_cross_pitch")).max() < 1.0
+    if variant == "ppc":
+        assert seed.status == "tripped" and "pitch" in seed.reason
+        assert np.abs(seed.column("v_cross_pitch")).max() > 4e4
+    for run, allocation in ((seed, "seed"), (aware, "saturation_aware")):
+        np.testing.assert_allclose(
+            run.column("v_cross_pitch"), _decoupling_share(run, allocation), rtol=1e-9, atol=1e-9
+        )
+
+
+def test_saturation_aware_is_the_seeds_solve_where_nothing_saturates():
+    """A hold from the set-point with a gentle reference: no v passes its limit, and every
+    recorded signal of the two allocations is the same, bit for bit."""
+    over = {
+        "run.x0": [0.0, 0.0, 0.0, 0.0],
+        "reference.kind": "hold",
+        "reference.pitch_offset": 0.02,
+        "run.duration_s": 2.0,
+    }
+    seed = run_experiment(config.load(overrides=over))
+    aware = run_experiment(
+        config.load(overrides={**over, "controller.allocation": "saturation_aware"})
+    )
+    assert np.abs(seed.column("v_pitch")).max() < 24.0 and np.abs(seed.column("v_yaw")).max() < 24.0
+    timing = [COLUMN[n] for n in ("period_s", "compute_s", "lateness_s")]
+    keep = [c for c in range(seed.samples.shape[1]) if c not in timing]
+    np.testing.assert_array_equal(seed.samples[:, keep], aware.samples[:, keep])
