@@ -208,6 +208,21 @@ def mechanism(folder: Path) -> None:
         )
 
 
+def not_the_plant() -> None:
+    """The far-yaw loss with the coupling taken out of the plant, then out of the law's model."""
+    print("\n### x0 = (0.2105, -1.7368), ppc: the coupling out of the plant, or out of the model")
+    for what, key in (
+        ("plant Kpy = 0", "plant.params.Kpy=0"),
+        ("model Kpy = 0", "controller.model.Kpy=0"),
+    ):
+        run = json.loads(
+            heli("run", "--json", "--no-record", "--x0", "0.2105,-1.7368,0.2,0.2", "--set", key)
+        )
+        print(
+            f"- {what}: {run['status']}, {run['outcome']}, {run['samples']} samples {run['reason']}"
+        )
+
+
 def heavy_starts() -> None:
     """Finding 1's "smaller yaw starts" on the heavy, weak-thrust plant: x0.yaw = ±1.5 rad."""
     print("\n### heavy, weak-thrust plant (m ×1.15, Kpp ×0.85, Kyy ×0.85), x0 = (0.2, ±1.5)")
@@ -272,6 +287,7 @@ def main() -> None:
     t0 = time.monotonic()
     lost_starts()
     mechanism(args.out)
+    not_the_plant()
     heavy_starts()
     compare()
     print(f"({time.monotonic() - t0:.0f} s)")
