@@ -54,6 +54,7 @@ class Watch:
     screenshot: bytes = b""
     monitor_code: int | None = None
     web_port: int = 0
+    started_wall: float = 0.0  #: when the watched run started (``time.time()``) [s]
 
     def played(self) -> list[str]:
         """The recordings the tab showed samples of, in the order it showed them."""
@@ -137,6 +138,7 @@ def watch(
             time.sleep(1.0)  # the earlier run has ended; the server still holds it
             result = Watch(earlier, start(run_s), run_s, web_port=web)
             started = time.monotonic()
+            result.started_wall = time.time()
             time.sleep(tab_after_s)
             page.goto(url, wait_until="load")
             end = started + run_s + then_s
