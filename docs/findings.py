@@ -5,7 +5,9 @@ Runs the sweeps and runs the doc quotes through the real CLI (``heli sweep``, ``
 figures in the order the doc gives them, with the wall time of each step. Run from a clean
 clone after ``scripts/setup``::
 
-    .venv/bin/python docs/findings.py [--out findings-run]
+    .venv/bin/python docs/findings.py [--out findings-run] [--check]
+
+``--check`` exits 1 unless every table row it prints is, verbatim, in docs/findings.md.
 
 It takes about 2.5 minutes on a 2-core machine (2 min 23 s measured). The maps (``robustness.png`` of each sweep) are
 left in ``--out``; the doc's copies are under ``docs/findings/``.
@@ -58,14 +60,14 @@ def heli(*args: str) -> str:
 
 
 def sig(value: float | None, digits: int = 3) -> str:
-    """A number as the doc prints it (3 significant digits; – for none)."""
+    """A number as the doc prints it: ``digits`` significant digits, 1.81e-4 / 2.5e9 outside
+    [0.01, 1e4); – for none."""
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "–"
-    return (
-        f"{value:.{digits - 1}e}"
-        if abs(value) >= 1e4 or abs(value) < 1e-2
-        else f"{value:.{digits}g}"
-    )
+    if value != 0 and (abs(value) >= 1e4 or abs(value) < 1e-2) and math.isfinite(value):
+        mantissa, exponent = f"{value:.{digits - 1}e}".split("e")
+        return f"{mantissa}e{int(exponent)}"
+    return f"{value:.{digits}g}"
 
 
 def median(values: list[float]) -> float | None:
@@ -81,14 +83,19 @@ def outside(row: dict, axis: str) -> bool:
     return (row[f"{axis}.violations"] or 0) > 0
 
 
-def table(name: str, rows: list[dict]) -> None:
-    """The doc's per-variant table of one sweep, and the figures its text quotes."""
+HEADER = (
+    "| variant | tracked | degraded | lost | infeasible | settled max\\|e\\| median / p95 [rad]"
+    " | outside the original funnel: runs (pitch / yaw) |"
+)
+
+
+def table(name: str, rows: list[dict], label: str = "") -> list[str]:
+    """The doc's per-variant table rows of one sweep (``label``: a first column, e.g. the
+    allocation); prints them, then the figures its text quotes."""
     print(f"\n### {name} ({len(rows) // len(VARIANTS)} scenarios × {len(VARIANTS)} variants)")
-    print(
-        "| variant | tracked | degraded | lost | infeasible | settled max\\|e\\| median / p95"
-        " [rad] | outside the original funnel: runs (pitch / yaw) |"
-    )
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print(HEADER if not label else HEADER.replace("| variant |", "| variant | allocation |"))
+    print("| --- " * (7 + bool(label)) + "|")
+    lines = []
     for variant in VARIANTS:
         mine = [r for r in rows if r["variant"] == variant]
         count = {
@@ -101,10 +108,14 @@ def table(name: str, rows: list[dict]) -> None:
         runs = sum(outside(r, "pitch") or outside(r, "yaw") for r in started)
         pitch = sum(outside(r, "pitch") for r in started)
         yaw = sum(outside(r, "yaw") for r in started)
-        print(
-            f"| {variant} | {count['tracked']} | {count['degraded']} | {count['lost']} |"
+        lines.append(
+            f"| {variant} |{f' {label} |' if label else ''} {count['tracked']} |"
+            f" {count['degraded']} | {count['lost']} |"
             f" {count['infeasible']} | {sig(median(errors))} / {sig(p95)} | {runs} ({pitch} / {yaw}) |"
         )
+    print(*lines, sep="\n")
+    if label:
+        return lines
     for variant in VARIANTS:
         mine = [r for r in rows if r["variant"] == variant and r["outcome"] != "infeasible"]
         if not mine:
@@ -144,13 +155,15 @@ def table(name: str, rows: list[dict]) -> None:
                 for r in lost
             )
         print(line)
+    return lines
 
 
-def lost_starts() -> None:
+def lost_starts() -> list[str]:
     """Finding 1's lost starts, with both allocations and every variant (``heli run``)."""
     print("\n### the lost starts of sweep 1, both allocations (20 s runs)")
     print("| x0 (pitch, yaw) [rad] | allocation | ppc | no_ppc | classic_ppc |")
     print("| --- | --- | --- | --- | --- |")
+    lines = []
     for pitch, yaw in LOST_STARTS:
         for allocation in ALLOCATIONS:
             cells = []
@@ -172,7 +185,9 @@ def lost_starts() -> None:
                     f"{ended}, {run['samples']} samples"
                     + (f", max\\|v_cross_pitch\\| {sig(v_cross)} V" if v_cross is not None else "")
                 )
-            print(f"| ({pitch}, {yaw}) | {allocation} | " + " | ".join(cells) + " |")
+            lines.append(f"| ({pitch}, {yaw}) | {allocation} | " + " | ".join(cells) + " |")
+            print(lines[-1])
+    return lines
 
 
 def mechanism(folder: Path) -> None:
@@ -267,8 +282,13 @@ def compare() -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=ROOT / "findings-run")
+    parser.add_argument(
+        "--check", action="store_true", help="exit 1 unless every table row is in the doc"
+    )
     args = parser.parse_args()
     started = time.monotonic()
+    tables: list[str] = []
+    results = {}
     for name, sweep_args in SWEEPS.items():
         t0 = time.monotonic()
         folder = args.out / name
@@ -281,17 +301,28 @@ def main() -> None:
             str(folder),
             *(["--resume"] if folder.exists() else []),
         )
-        rows = pq.read_table(folder / "results.parquet").to_pylist()
-        table(name, rows)
+        results[name] = pq.read_table(folder / "results.parquet").to_pylist()
+        shown = table(name, results[name])
+        if name != "initial-aware":  # its rows are in the allocation table below
+            tables += shown
         print(f"({time.monotonic() - t0:.0f} s)")
+    tables += table("sweep 1, both allocations", results["initial"], "seed")
+    tables += table("", results["initial-aware"], "saturation_aware")
     t0 = time.monotonic()
-    lost_starts()
+    tables += lost_starts()
     mechanism(args.out)
     not_the_plant()
     heavy_starts()
     compare()
     print(f"({time.monotonic() - t0:.0f} s)")
     print(f"\nall of it: {time.monotonic() - started:.0f} s")
+    if args.check:
+        doc = (ROOT / "docs" / "findings.md").read_text().splitlines()
+        missing = [line for line in tables if line not in doc]
+        for line in missing:
+            print(f"not in docs/findings.md: {line}")
+        print(f"{len(tables) - len(missing)} of {len(tables)} table rows are in docs/findings.md")
+        sys.exit(1 if missing else 0)
 
 
 if __name__ == "__main__":
