@@ -59,6 +59,11 @@ def heli(*args: str) -> str:
     return done.stdout
 
 
+def run_json(*args: str) -> dict:
+    """``heli run --json --no-record ARGS``: the run's result."""
+    return json.loads(heli("run", "--json", "--no-record", *args))
+
+
 def sig(value: float | None, digits: int = 3) -> str:
     """A number as the doc prints it: ``digits`` significant digits, 1.81e-4 / 2.5e9 outside
     [0.01, 1e4); – for none."""
@@ -67,7 +72,7 @@ def sig(value: float | None, digits: int = 3) -> str:
     if value != 0 and (abs(value) >= 1e4 or abs(value) < 1e-2) and math.isfinite(value):
         mantissa, exponent = f"{value:.{digits - 1}e}".split("e")
         return f"{mantissa}e{int(exponent)}"
-    return f"{value:.{digits}g}"
+    return f"{float(f'{value:.{digits}g}'):g}"  # 1590, not 1.59e+03
 
 
 def median(values: list[float]) -> float | None:
@@ -168,12 +173,9 @@ def lost_starts() -> list[str]:
         for allocation in ALLOCATIONS:
             cells = []
             for variant in VARIANTS:
-                run = json.loads(
-                    heli(
-                        *("run", "--json", "--no-record", "--variant", variant),
-                        *("--x0", f"{pitch},{yaw},0.2,0.2"),
-                        *("--set", f"controller.allocation={allocation}"),
-                    )
+                run = run_json(
+                    *("--variant", variant, "--x0", f"{pitch},{yaw},0.2,0.2"),
+                    *("--set", f"controller.allocation={allocation}"),
                 )
                 v_cross = run["metrics"]["pitch"].get("max_abs_v_cross") if run["metrics"] else None
                 ended = (
@@ -230,9 +232,7 @@ def not_the_plant() -> None:
         ("plant Kpy = 0", "plant.params.Kpy=0"),
         ("model Kpy = 0", "controller.model.Kpy=0"),
     ):
-        run = json.loads(
-            heli("run", "--json", "--no-record", "--x0", "0.2105,-1.7368,0.2,0.2", "--set", key)
-        )
+        run = run_json("--x0", "0.2105,-1.7368,0.2,0.2", "--set", key)
         print(
             f"- {what}: {run['status']}, {run['outcome']}, {run['samples']} samples {run['reason']}"
         )
@@ -243,11 +243,9 @@ def heavy_starts() -> None:
     print("\n### heavy, weak-thrust plant (m ×1.15, Kpp ×0.85, Kyy ×0.85), x0 = (0.2, ±1.5)")
     for yaw in (-1.5, 1.5):
         for variant in ("ppc", "no_ppc"):
-            run = json.loads(
-                heli(
-                    *("run", "--json", "--no-record", "--variant", variant),
-                    *("--x0", f"0.2,{yaw},0.2,0.2", *(a for s in HEAVY for a in ("--set", s))),
-                )
+            run = run_json(
+                *("--variant", variant, "--x0", f"0.2,{yaw},0.2,0.2"),
+                *(a for s in HEAVY for a in ("--set", s)),
             )
             m = run["metrics"]
             print(

@@ -386,27 +386,32 @@ def _by_hand_and_pulses(
             f" +{settings.yaw_pulse_v:g} V for {settings.pulse_s:g} s each now?"
         ):
             raise CheckFailed("the operator did not allow the motor pulses")
-        before, after = _pulse(hold, settings, (settings.pitch_pulse_v, 0.0))
-        rise = _deg(after.pitch - before.pitch)
-        measured["pitch_pulse_rise_deg"] = rise
-        operator.say(f"   pitch pulse: {rise:+.1f}°")
-        if rise < settings.pulse_moved_deg:
-            raise CheckFailed(
-                f"+{settings.pitch_pulse_v:g} V on the pitch motor moved pitch {rise:+.1f}°,"
-                " not up: the pitch motor is wired backwards (swap its leads) or its"
-                " amplifier is off or its gain far too low"
-            )
-        before, after = _pulse(hold, settings, (0.0, settings.yaw_pulse_v))
-        turn = _deg(after.yaw - before.yaw)
-        measured["yaw_pulse_turn_deg"] = turn
-        operator.say(f"   yaw pulse: {turn:+.1f}°")
-        if turn < settings.pulse_moved_deg:
-            raise CheckFailed(
-                f"+{settings.yaw_pulse_v:g} V on the yaw motor moved yaw {turn:+.1f}°, not"
-                " the positive way: the yaw motor and encoder disagree (swap the yaw motor's"
-                f" leads, or set plant.calibration.yaw_sign = {-cal.yaw_sign}) or its"
-                " amplifier is off"
-            )
+        pulses = (  # (axis, volts, measured as, what a pulse that moved the wrong way means)
+            (
+                "pitch",
+                (settings.pitch_pulse_v, 0.0),
+                "pitch_pulse_rise_deg",
+                "not up: the pitch motor is wired backwards (swap its leads) or its amplifier"
+                " is off or its gain far too low",
+            ),
+            (
+                "yaw",
+                (0.0, settings.yaw_pulse_v),
+                "yaw_pulse_turn_deg",
+                "not the positive way: the yaw motor and encoder disagree (swap the yaw"
+                f" motor's leads, or set plant.calibration.yaw_sign = {-cal.yaw_sign}) or its"
+                " amplifier is off",
+            ),
+        )
+        for axis, volts, name, wrong in pulses:
+            before, after = _pulse(hold, settings, volts)
+            moved = _deg(getattr(after, axis) - getattr(before, axis))
+            measured[name] = moved
+            operator.say(f"   {axis} pulse: {moved:+.1f}°")
+            if moved < settings.pulse_moved_deg:
+                raise CheckFailed(
+                    f"+{max(volts):g} V on the {axis} motor moved {axis} {moved:+.1f}°, {wrong}"
+                )
         if not operator.ask(
             "5/6 Hands off, a meter (or the amplifier's output LED) ready: stop writing and"
             " let the watchdog expire now, with 0 V commanded and the amplifier enabled?"
