@@ -9,7 +9,7 @@ clone after ``scripts/setup``::
 
 ``--check`` exits 1 unless every table row it prints is, verbatim, in docs/findings.md.
 
-It takes about 2.5 minutes on a 2-core machine (2 min 23 s measured). The maps (``robustness.png`` of each sweep) are
+It takes 2.5-3 minutes on a 2-core machine (143-164 s measured from scratch). The maps (``robustness.png`` of each sweep) are
 left in ``--out``; the doc's copies are under ``docs/findings/``.
 """
 
