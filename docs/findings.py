@@ -9,8 +9,9 @@ clone after ``scripts/setup``::
 
 ``--check`` exits 1 unless every table row it prints is, verbatim, in docs/findings.md.
 
-It takes 2.5-3 minutes on a 2-core machine (143-164 s measured from scratch). The maps (``robustness.png`` of each sweep) are
-left in ``--out``; the doc's copies are under ``docs/findings/``.
+It takes 2.5-3 minutes on a 2-core machine (143-164 s measured from scratch). The maps
+(``robustness.png`` of each sweep) are left in ``--out``; the doc's copies are under
+``docs/findings/``.
 """
 
 from __future__ import annotations
