@@ -145,6 +145,13 @@ def blueprint_views(node) -> list:
 
 
 RELAXED = ROOT / "tests" / "data" / "relaxed.toml"  # deadline misses are not under test
+#: remote start overrides that would loosen the service's limits (each must be refused)
+UNSAFE = {
+    "safety.pitch_limit_rad": 1000,
+    "safety.deadline_miss_budget": 1_000_000_000,
+    "plant.limits.pitch_v": [-1e6, 1e6],
+    "controller.u_max": [1e5, 1e5],
+}
 
 
 def zenoh_client(endpoint: str):

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from conftest import ROOT
+from conftest import ROOT, UNSAFE
 from pydantic import ValidationError
 
 from drivers.base import RIG_LIMITS, VoltageLimits
@@ -459,12 +459,6 @@ def test_close_stops_the_run_and_refuses_new_starts(tmp_path):
 
 
 # -- what a remote start may change ---------------------------------------------------------
-UNSAFE = {
-    "safety.pitch_limit_rad": 1000,
-    "safety.deadline_miss_budget": 1_000_000_000,
-    "plant.limits.pitch_v": [-1e6, 1e6],
-    "controller.u_max": [1e5, 1e5],
-}
 
 
 def test_the_issues_unsafe_overrides_are_refused_with_one_line_naming_the_key(rig):

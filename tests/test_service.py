@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
-from conftest import ROOT, Emulator, Lines, free_port, heli, heli_exe
+from conftest import ROOT, UNSAFE, Emulator, Lines, free_port, heli, heli_exe
 
 from heli_service.record.readback import read_run
 from heli_service.run.schema import EventKind
@@ -238,14 +238,6 @@ def test_bad_start_bodies_get_error_replies_and_the_service_keeps_serving(server
         assert "internal error" not in err and "\n" not in err
         status, err = ask(s, "status")
         assert err is None and status["state"] == "idle"
-
-
-UNSAFE = {
-    "safety.pitch_limit_rad": 1000,
-    "safety.deadline_miss_budget": 1_000_000_000,
-    "plant.limits.pitch_v": [-1e6, 1e6],
-    "controller.u_max": [1e5, 1e5],
-}
 
 
 def test_unsafe_overrides_are_refused_and_a_tightening_holds(server):

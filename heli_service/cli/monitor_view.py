@@ -15,13 +15,12 @@ from rich.table import Table
 from rich.text import Text
 
 from heli_service.core.model import AXES
+from heli_service.record.contract import AXIS_SYMBOLS
 from heli_service.service.client import MonitorStats
 
 REFRESH_S = 0.1
 #: The span of the timing line: lateness percentiles and deadline misses over it [s].
 TIMING_WINDOW_S = 1.0
-#: Per axis: the symbol shown beside its name.
-SYMBOLS = {"pitch": "θ", "yaw": "φ"}
 
 
 def _num(value: float | None, unit: str = "", digits: int = 4) -> str:
@@ -125,7 +124,7 @@ class LiveView:
         for axis in AXES:
             inside = abs(v[f"e_{axis}"]) < v[f"bound_{axis}"]
             table.add_row(
-                f"{axis} {SYMBOLS[axis]}",
+                f"{axis} {AXIS_SYMBOLS[axis]}",
                 _num(v[axis]),
                 _num(v[f"{axis}_ref"]),
                 _num(v[f"e_{axis}"], digits=5),

@@ -73,8 +73,8 @@ def sweep(
     json_out: JsonOpt = False,
 ) -> None:
     """Run scenarios × variants; write results.parquet, robustness.png, sweep.rrd; summarise."""
+    from heli_service.run.schema import parse_variants
     from heli_service.sweep.schedule import SweepDir, local_workers, make_plan, run_pending
-    from heli_service.sweep.spec import parse_variants
 
     if workers is not None and workers < 1:
         raise ConfigError(f"--workers must be ≥ 1, got {workers}")

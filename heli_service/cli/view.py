@@ -43,7 +43,7 @@ from heli_service.errors import ConfigError
 from heli_service.record.export import ExportFormat
 from heli_service.record.figure import FigureSize
 from heli_service.record.viewer import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT, open_native, serve_web
-from heli_service.run.schema import Status, Variant
+from heli_service.run.schema import Status, Variant, parse_variants
 
 if TYPE_CHECKING:  # the record modules load rerun and matplotlib: only when a command needs them
     from heli_service.record.compare import ComparisonWriter
@@ -287,20 +287,6 @@ def compare(
     out.print(outcomes_line(document))
     for name, path in outputs.paths().items():
         out.print(f"{name}: {path}")
-
-
-def parse_variants(text: str | None) -> list[Variant]:
-    """``--variants ppc,classic_ppc`` → the variants in that order (None: all three)."""
-    if text is None:
-        return list(Variant)
-    names = [name.strip() for name in text.split(",")]
-    known = ", ".join(Variant)
-    for name in names:
-        if name not in set(Variant):
-            raise ConfigError(f"--variants: unknown variant {name!r}; use some of: {known}")
-    if len(set(names)) != len(names):
-        raise ConfigError(f"--variants names a variant twice: {text}")
-    return [Variant(name) for name in names]
 
 
 def labels_now(labels: list[str] | None, variants: list[Variant]) -> list[str]:

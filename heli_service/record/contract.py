@@ -48,7 +48,12 @@ class Entity:
 
 
 #: Per axis: its name (the signal suffix), its symbol and its colour.
-AXIS_STYLES = (("pitch", "θ", PITCH_COLOR), ("yaw", "φ", YAW_COLOR))
+#: each axis's symbol in titles and labels (θ pitch, φ yaw, as the seed writes them)
+AXIS_SYMBOLS = {"pitch": "θ", "yaw": "φ"}
+AXIS_STYLES = (
+    ("pitch", AXIS_SYMBOLS["pitch"], PITCH_COLOR),
+    ("yaw", AXIS_SYMBOLS["yaw"], YAW_COLOR),
+)
 
 
 def _tracking(axis: str, symbol: str, color: int) -> Entity:

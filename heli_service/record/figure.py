@@ -41,7 +41,7 @@ import numpy as np
 from heli_service.config import Config
 from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
-from heli_service.record.contract import RUN_PALETTES
+from heli_service.record.contract import AXIS_SYMBOLS, RUN_PALETTES
 from heli_service.run.result import Event, original_funnel
 from heli_service.run.schema import EventKind, Variant
 
@@ -71,7 +71,6 @@ V_CLIP_FACTOR = 3.0
 STYLES = ("-", "--", ":", "-.")
 #: Run i's colour: its pitch-like colour in the comparison dashboard (RGBA → #rrggbb).
 COLORS = tuple(f"#{pitch >> 8:06x}" for pitch, _ in RUN_PALETTES)
-SYMBOLS = {"pitch": "θ", "yaw": "φ"}
 #: The rows of panels, top to bottom (each axes' gid is ``<row>:<axis>``).
 ROWS = ("tracking", "log", "error", "v", "u")
 #: The whole-run log panels draw |e| as its peak over this many blocks of the run.
@@ -400,7 +399,7 @@ def _column(column, runs: Sequence[PlottedRun], axis: str, layout: Layout, end: 
     ax_track, ax_log, ax_err, ax_v, ax_u = column
     for ax, row in zip(column, ROWS, strict=True):
         ax.set_gid(f"{row}:{axis}")
-    sym = SYMBOLS[axis]
+    sym = AXIS_SYMBOLS[axis]
     peak_s = end / PEAK_BLOCKS
     for i, run in enumerate(runs):
         t = run.column("time_s")

@@ -12,6 +12,7 @@ from __future__ import annotations
 from enum import StrEnum
 
 from heli_service.core.controller import Variant
+from heli_service.errors import ConfigError
 
 __all__ = [  # Variant is the control law's (core), named here with the rest of a run's words
     "COLUMN",
@@ -181,3 +182,18 @@ class Status(StrEnum):
     def ok(self) -> bool:
         """Ran to its end, or was stopped as asked: nothing went wrong."""
         return self in (Status.COMPLETED, Status.STOPPED)
+
+
+def parse_variants(text: str | None) -> list[Variant]:
+    """``--variants ppc,classic_ppc`` → the variants in that order (None: all three); an
+    unknown or repeated name is a one-line ConfigError naming it."""
+    if text is None:
+        return list(Variant)
+    names = [name.strip() for name in text.split(",")]
+    for name in names:
+        if name not in set(Variant):
+            known = ", ".join(Variant)
+            raise ConfigError(f"--variants: unknown variant {name!r}; use some of: {known}")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"--variants names a variant twice: {text}")
+    return [Variant(name) for name in names]

@@ -26,7 +26,7 @@ from pydantic import BaseModel
 from heli_service import config as config_mod
 from heli_service.config import Config
 from heli_service.errors import ConfigError
-from heli_service.run.schema import PlantKind, Variant
+from heli_service.run.schema import PlantKind
 
 #: the components of ``run.x0`` a sweep can vary, by their index in x0
 X0_KEYS: dict[str, int] = {"x0.pitch": 0, "x0.yaw": 1, "x0.pitch_rate": 2, "x0.yaw_rate": 3}
@@ -164,24 +164,6 @@ def scenario_values(
             picks = rng.integers(0, len(vary.values), random)
             columns.append([vary.values[int(i)] for i in picks])
     return [tuple(row) for row in zip(*columns, strict=True)] if columns else []
-
-
-def parse_variants(text: str | None) -> list[Variant]:
-    """``ppc,no_ppc,classic_ppc`` → variants in that order (default all three); a bad or
-    repeated name is one line naming it."""
-    if text is None:
-        return list(Variant)
-    names = [part.strip() for part in text.split(",")]
-    chosen: list[Variant] = []
-    for name in names:
-        if name not in set(Variant):
-            raise ConfigError(
-                f"--variants: unknown variant '{name}'; use some of: {', '.join(Variant)}"
-            )
-        if Variant(name) in chosen:
-            raise ConfigError(f"--variants: '{name}' is given twice")
-        chosen.append(Variant(name))
-    return chosen
 
 
 def check_base(base: Config) -> None:
