@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -22,7 +23,7 @@ from pydantic import (
     model_validator,
 )
 
-from drivers.base import SerialLink, VoltageLimits
+from drivers.base import RIG_PITCH_LIMIT_RAD, SerialLink, VoltageLimits
 from drivers.calibration import (
     PITCH_COUNTS_PER_REV,
     PITCH_REST_DEG,
@@ -329,13 +330,16 @@ class ControllerConfig(_Section):
 MAX_MOVES = 64  #: the most set-points a ``steps`` reference may have
 
 
+_SINE = Sine()  #: the paper's reference, whose defaults the config keeps
+
+
 class ReferenceConfig(_Section):
     """``sine`` (the paper's), ``steps`` (smooth moves between set-points) or ``hold``."""
 
     kind: Literal["sine", "steps", "hold"] = "sine"
-    pitch_amplitude: Finite = math.pi / 12
-    yaw_amplitude: Finite = math.pi / 9
-    frequency_rad_s: NonNegative = 1.0
+    pitch_amplitude: Finite = _SINE.pitch_amplitude
+    yaw_amplitude: Finite = _SINE.yaw_amplitude
+    frequency_rad_s: NonNegative = _SINE.frequency_rad_s
     pitch_offset: Finite = 0.0
     yaw_offset: Finite = 0.0
     #: at most MAX_MOVES moves: the loop sums every move passed each sample (~0.25 µs each)
@@ -380,7 +384,7 @@ class ReferenceConfig(_Section):
 class SafetyConfig(_Section):
     """Limits that trip a safe stop (DESIGN §7); angles in rad."""
 
-    pitch_limit_rad: Positive = math.radians(50.0)
+    pitch_limit_rad: Positive = RIG_PITCH_LIMIT_RAD
     yaw_limit_rad: Positive = 2.0 * math.pi
     #: late samples allowed within any ``deadline_miss_window_s`` (real time only): the
     #: isolated misses of a shared machine pass (~0.3-2 % of samples on a 2-vCPU VM beside a
@@ -400,6 +404,10 @@ class SafetyConfig(_Section):
 SOFT_START_S = {"sim": 0.0, "serial": 1.0, "quanser": 1.0}
 
 
+#: a run's label, the last word of its recording's name (letters, digits, ``_.-``)
+LABEL_PATTERN = r"^[A-Za-z0-9_.-]{1,40}$"
+
+
 class RecordingConfig(_Section):
     """``[recording]``: where and how often runs are recorded."""
 
@@ -407,7 +415,7 @@ class RecordingConfig(_Section):
     dir: str = "recordings"
     path: str | None = None  #: explicit file; default is a time-sorted name under ``dir``
     #: a word for the default file name, ``<run id>-<label>.rrd`` (kept in the recorded config)
-    label: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,40}$")] | None = None
+    label: Annotated[str, Field(pattern=LABEL_PATTERN)] | None = None
     #: rows per send; default: 1/5 s of samples in real time (live viewers); as fast as
     #: possible, whatever was done in each second of wall time
     block_samples: Annotated[int, Field(ge=1, le=100_000)] | None = None
@@ -531,12 +539,13 @@ def describe(err: ValidationError, noun: str = "key") -> str:
     if first["type"] == "missing" and len(loc) < len(first["loc"]):
         return f"'{key}': too few values"
     got = first.get("input")
-    shown = "" if isinstance(got, dict) else f" (got {_clipped(repr(got))})"
+    shown = "" if isinstance(got, dict) else f" (got {clipped(repr(got))})"
     msg = first["msg"].removeprefix("Value error, ")
     return f"'{key}': {msg[0].lower()}{msg[1:]}{shown}"
 
 
-def _clipped(text: str, limit: int = 60) -> str:
+def clipped(text: str, limit: int = 60) -> str:
+    """``text`` cut to ``limit`` characters, "..." marking a cut (for one-line errors)."""
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -548,6 +557,18 @@ def _merge(base: dict[str, Any], extra: dict[str, Any]) -> dict[str, Any]:
         else:
             out[key] = value
     return out
+
+
+def dotted_keys(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """``{"run": {"rate_hz": 1000}}`` → ``{"run.rate_hz": 1000}`` (the inverse of
+    :func:`set_path`; lists and empty tables stay values)."""
+    flat: dict[str, Any] = {}
+    for key, value in data.items():
+        if isinstance(value, Mapping) and value:
+            flat.update(dotted_keys(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
 
 
 def set_path(data: dict[str, Any], dotted: str, value: Any) -> dict[str, Any]:

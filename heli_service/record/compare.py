@@ -19,14 +19,14 @@ import json
 import math
 import re
 import uuid
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import replace
 from datetime import UTC, datetime
 from numbers import Integral, Real
 from pathlib import Path
 from typing import Any, TypeGuard
 
-from heli_service.config import Config
+from heli_service.config import Config, dotted_keys
 from heli_service.core.metrics import METRIC_UNITS, Outcome
 from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
@@ -260,15 +260,7 @@ CONDITIONS = ("run.duration_s", "run.rate_hz", "reference", "run.x0", "run.seed"
 
 def flat_config(cfg: Config) -> dict[str, Any]:
     """The config as ``{"run.rate_hz": 1000.0, "run.x0": [...], …}`` (lists stay values)."""
-
-    def walk(prefix: str, value: Any) -> Iterator[tuple[str, Any]]:
-        if isinstance(value, Mapping):
-            for key, inner in value.items():
-                yield from walk(f"{prefix}.{key}" if prefix else str(key), inner)
-        else:
-            yield prefix, value
-
-    return dict(walk("", cfg.model_dump(mode="json")))
+    return dotted_keys(cfg.model_dump(mode="json"))
 
 
 def config_diff(runs: Sequence[RecordedRun]) -> dict[str, dict[str, Any]]:

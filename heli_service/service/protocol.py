@@ -190,14 +190,16 @@ class StartRequest(_Request):
     #: a classic_ppc start the law cannot make (|e(0)| ≥ rho0 at the first measurement) is
     #: accepted and ends before its first voltage, status ``infeasible`` (as in ``heli run``)
     variant: Variant = Variant.PPC
-    duration_s: Annotated[float, Field(gt=0, le=MAX_DURATION_S, allow_inf_nan=False)] = 20.0
+    duration_s: Annotated[float, Field(gt=0, le=MAX_DURATION_S, allow_inf_nan=False)] = (
+        config_mod.RunConfig().duration_s
+    )
     reference: ReferenceConfig | None = None
     #: [pitch, yaw, pitch rate, yaw rate]; angles within the run's envelope and rates within
     #: :data:`~heli_service.run.safety.MAX_RATE_RAD_S`, checked with the run's config
     x0: tuple[Finite, Finite, Finite, Finite] | None = None
     seed: Annotated[int, Field(ge=0, lt=MAX_SEED)] | None = None
     #: a word for the recording's name, ``<run id>-<label>.rrd`` (letters, digits, ``_.-``)
-    label: Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,40}$")] | None = None
+    label: Annotated[str, Field(pattern=config_mod.LABEL_PATTERN)] | None = None
     overrides: dict[str, Any] = {}  #: dotted config keys (``controller.k1``), see REMOTE_KEYS
     #: run only while the liveliness token ``heli/<rig>/alive/operator/<operator>`` lives
     #: and the operator renews the run's lease (``lease`` with ``operator_secret``) at least
@@ -236,16 +238,6 @@ def _matches(key: str, allowed: tuple[str, ...]) -> bool:
     return any(key == k or (k.endswith(".") and key.startswith(k)) for k in allowed)
 
 
-def _flatten(overrides: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    flat: dict[str, Any] = {}
-    for key, value in overrides.items():
-        if isinstance(value, dict) and value:
-            flat.update(_flatten(value, f"{prefix}{key}."))
-        else:
-            flat[f"{prefix}{key}"] = value
-    return flat
-
-
 _DEFAULTS = Config().model_dump()
 #: keys that are unset (None: derived) by default, and a value of the kind they take
 _UNSET_LIKE: dict[str, Any] = {
@@ -282,9 +274,9 @@ def _same_kind(value: Any, like: Any) -> bool:
 def remote_overrides(overrides: Mapping[str, Any], plant: PlantKind) -> dict[str, Any]:
     """A remote start's ``overrides``, flattened to dotted keys, or a RequestError naming the
     first key a remote start may not set (or whose value is of the wrong type)."""
-    flat = _flatten(overrides)
+    flat = config_mod.dotted_keys(overrides)
     for key, value in flat.items():
-        shown = key if len(key) <= 80 else key[:77] + "..."
+        shown = config_mod.clipped(key, 80)
         if _matches(key, REMOTE_SIM_KEYS) and plant.hardware:
             raise RequestError(f"override '{shown}' is for the simulator only, not {plant}")
         if not (
@@ -299,7 +291,7 @@ def remote_overrides(overrides: Mapping[str, Any], plant: PlantKind) -> dict[str
         like = _like(key)
         if like is not None and not _same_kind(value, like):
             got = json.dumps(value)
-            got = got if len(got) <= 40 else got[:37] + "..."
+            got = config_mod.clipped(got, 40)
             raise RequestError(f"override '{shown}': {got} is not of the key's type")
     return flat
 
