@@ -166,7 +166,7 @@ ENTITIES: Mapping[str, Entity] = {entity.path: entity for entity in ENTITY_TABLE
 
 #: A live view's one entity: every entity's series side by side, in :data:`ENTITY_TABLE`'s
 #: order, so a block of samples is one message (a browser's viewer takes in ~10 ms of
-#: messages per frame, and on a 2-core machine without a GPU it draws ~2 frames a second:
+#: messages per frame, and on a 2-core machine without a GPU it draws ~1 frame a second:
 #: thirteen entities' worth fell ever further behind). Its panels are those of a recording.
 LIVE_ENTITY = "live"
 

@@ -5,8 +5,9 @@ properties and events, and its samples as the one live entity
 (:data:`~heli_service.record.contract.LIVE_ENTITY`) shown by the live dashboard
 (:func:`dashboards.live_run`). What a viewer can take in sets its shape, measured in a
 headless Chromium on a 2-core machine without a GPU (``tests/test_viewer.py``): the viewer
-draws ~2 frames a second there and takes in ~10 ms of messages per frame, so a block is one
-message (not one per entity), sent every :data:`LIVE_BLOCK_S`, and the view gets at most
+draws ~1 frame a second there at 1600×1000 (``benchmarks/bench_live_view.py`` counts them)
+and takes in ~10 ms of messages per frame, so a block is one message (not one per entity),
+sent every :data:`LIVE_BLOCK_S`, and the view gets at most
 :data:`~heli_service.record.contract.LIVE_RATE_HZ` samples per second (said in its events
 panel). The file keeps every sample.
 """
