@@ -181,6 +181,9 @@ def _live_slices() -> dict[str, slice]:
 
 #: Sub-path of a recording's entity → its series' columns in :data:`LIVE_ENTITY`.
 LIVE_SLICES: Mapping[str, slice] = _live_slices()
+#: :data:`LIVE_ENTITY`'s series names and colours, column by column (its entities' own)
+LIVE_SERIES: tuple[str, ...] = tuple(name for entity in ENTITY_TABLE for name in entity.series)
+LIVE_COLORS: tuple[int, ...] = tuple(color for entity in ENTITY_TABLE for color in entity.colors)
 
 
 EVENTS_ENTITY = "events"

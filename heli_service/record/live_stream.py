@@ -23,9 +23,11 @@ import rerun as rr
 
 from heli_service.record.contract import (
     APPLICATION_ID,
-    ENTITIES,
+    ENTITY_TABLE,
+    LIVE_COLORS,
     LIVE_ENTITY,
     LIVE_RATE_HZ,
+    LIVE_SERIES,
     LIVE_WINDOW_S,
 )
 from heli_service.record.writer import (
@@ -70,7 +72,7 @@ def live_notice(rate_hz: float) -> str:
 
 def live_block(rows: np.ndarray) -> np.ndarray:
     """The live entity's (n, k) block from loop rows: each entity's series side by side."""
-    return np.column_stack([entity_block(entity, rows) for entity in ENTITIES.values()])
+    return np.column_stack([entity_block(entity, rows) for entity in ENTITY_TABLE])
 
 
 class LiveStream:
@@ -97,13 +99,9 @@ class LiveStream:
             *(rr.GrpcSink(url) for url in urls), default_blueprint=live_run(window_s)
         )
         self.rec.send_recording_name(run_id)
-        entities = ENTITIES.values()
         self.rec.log(
             LIVE_ENTITY,
-            rr.SeriesLines(
-                names=[name for entity in entities for name in entity.series],
-                colors=np.array([c for entity in entities for c in entity.colors], dtype=np.uint32),
-            ),
+            rr.SeriesLines(names=LIVE_SERIES, colors=np.array(LIVE_COLORS, dtype=np.uint32)),
             static=True,
         )
 
