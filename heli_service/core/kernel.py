@@ -852,9 +852,10 @@ def law_step_at(
 LOOP_DONE, LOOP_MEASUREMENT, LOOP_NOT_FINITE, LOOP_ABORT = 0, 1, 2, 3
 #: one funnel event of :func:`closed_loop`: step, axis (0 pitch, 1 yaw), action code, Ψ, e
 EVENT_WIDTH = 5
-#: the row slots :func:`closed_loop` fills, in this order (signal names of
-#: :data:`heli_service.run.schema.SIGNALS`, which the caller maps to columns)
-ROW_FIELDS = (
+#: the row slots :func:`closed_loop` fills from the loop itself, in this order (signal names
+#: of :data:`heli_service.run.schema.SIGNALS`, which the caller maps to columns); U is the
+#: loop's, clamped to the plant's limits
+LOOP_ROW_FIELDS = (
     "step",
     "time_s",
     "pitch",
@@ -863,26 +864,14 @@ ROW_FIELDS = (
     "yaw_rate",
     "pitch_ref",
     "yaw_ref",
-    "e_pitch",
-    "e_yaw",
-    "bound_pitch",
-    "bound_yaw",
-    "omega_pitch",
-    "omega_yaw",
-    "funnel_clock_pitch",
-    "funnel_clock_yaw",
-    "v_pitch",
-    "v_yaw",
     "u_pitch",
     "u_yaw",
-    "weight_norm",
-    "xi_hat_pitch",
-    "xi_hat_yaw",
-    "psi_pitch",
-    "psi_yaw",
-    "v_cross_pitch",
-    "v_cross_yaw",
 )
+#: ... then every law output but U, in :data:`OUT_FIELDS`' order (each one a signal)
+LAW_ROW_FIELDS = tuple(name for name in OUT_FIELDS if name not in ("u_pitch", "u_yaw"))
+ROW_FIELDS = LOOP_ROW_FIELDS + LAW_ROW_FIELDS
+#: where each of :data:`LAW_ROW_FIELDS` is in the law's output slots
+LAW_ROW_SLOTS = np.array([OUT_FIELDS.index(name) for name in LAW_ROW_FIELDS], dtype=np.int64)
 
 
 @jit
@@ -959,37 +948,12 @@ def closed_loop(
             u_p = min(max(u_p, limits[0]), limits[1])
             u_y = min(max(u_y, limits[2]), limits[3])
         row = rows[i]
-        values = (
-            float(k),
-            t,
-            pitch,
-            yaw,
-            pitch_rate,
-            yaw_rate,
-            rp,
-            ry,
-            out[4],
-            out[5],
-            out[6],
-            out[7],
-            out[8],
-            out[9],
-            out[10],
-            out[11],
-            out[0],
-            out[1],
-            u_p,
-            u_y,
-            out[14],
-            out[15],
-            out[16],
-            out[12],
-            out[13],
-            out[17],
-            out[18],
-        )
+        values = (float(k), t, pitch, yaw, pitch_rate, yaw_rate, rp, ry, u_p, u_y)
         for c in range(len(values)):
             row[columns[c]] = values[c]
+        first_law = len(values)
+        for j in range(len(LAW_ROW_SLOTS)):
+            row[columns[first_law + j]] = out[LAW_ROW_SLOTS[j]]
         if abort:
             return i + 1, n_events, LOOP_ABORT
         for _ in range(substeps):
