@@ -9,9 +9,11 @@ rad, rad/s, V. Axis names are suffixes: ``_pitch`` (θ) and ``_yaw`` (φ).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from enum import StrEnum
+from typing import Any
 
-from heli_service.core.controller import Variant
+from heli_service.core.controller import ControlOutput, Variant
 from heli_service.errors import ConfigError
 
 __all__ = [  # Variant is the control law's (core), named here with the rest of a run's words
@@ -74,59 +76,49 @@ COLUMN: dict[str, int] = {name: i for i, name in enumerate(NAMES)}
 WIDTH = len(NAMES)
 
 
-def sample_row(
-    step: int,
-    time_s: float,
-    measurement,
-    reference,
-    control,
-    applied: tuple[float, float],
-    limit: tuple[float, float],
-    period_s: float,
-    compute_s: float,
-    lateness_s: float,
-) -> tuple:
-    """One row in the order of :data:`SIGNALS` (positional: this runs every sample).
+#: Where each signal of a loop sample comes from, beyond the law's outputs (``control.<name>``,
+#: :class:`~heli_service.core.controller.ControlOutput`'s fields): :func:`sample_row`'s
+#: arguments, the measurement's fields and the reference's.
+_ROW_SOURCES: dict[str, str] = {
+    "step": "step",
+    "time_s": "time_s",
+    **{name: f"measurement.{name}" for name in ("pitch", "yaw", "pitch_rate", "yaw_rate")},
+    "pitch_ref": "reference.pitch",
+    "yaw_ref": "reference.yaw",
+    "u_pitch": "applied[0]",
+    "u_yaw": "applied[1]",
+    "u_limit_pitch": "limit[0]",
+    "u_limit_yaw": "limit[1]",
+    "period_s": "period_s",
+    "compute_s": "compute_s",
+    "lateness_s": "lateness_s",
+}
 
-    ``measurement`` is a driver's Measurement, ``reference`` a RefSample, ``control`` the
-    controller's ControlOutput, ``applied`` the voltages the driver wrote [V], ``limit`` the
-    upper voltage limits in force (pitch, yaw) [V].
-    """
-    m, out = measurement, control
-    return (
-        step,
-        time_s,
-        m.pitch,
-        m.yaw,
-        m.pitch_rate,
-        m.yaw_rate,
-        reference.pitch,
-        reference.yaw,
-        out.e_pitch,
-        out.e_yaw,
-        out.bound_pitch,
-        out.bound_yaw,
-        out.omega_pitch,
-        out.omega_yaw,
-        out.funnel_clock_pitch,
-        out.funnel_clock_yaw,
-        out.v_pitch,
-        out.v_yaw,
-        out.v_cross_pitch,
-        out.v_cross_yaw,
-        applied[0],
-        applied[1],
-        limit[0],
-        limit[1],
-        out.weight_norm,
-        out.xi_hat_pitch,
-        out.xi_hat_yaw,
-        out.psi_pitch,
-        out.psi_yaw,
-        period_s,
-        compute_s,
-        lateness_s,
+
+def _row_builder() -> Callable[..., tuple]:
+    """:func:`sample_row`, written out from :data:`SIGNALS` (one positional tuple: it runs
+    every sample, and a loop over names would cost it several µs)."""
+    unknown = [n for n in NAMES if n not in _ROW_SOURCES and n not in ControlOutput._fields]
+    if unknown:  # a signal added to the table needs a source here or in the law's outputs
+        raise ImportError(f"signals without a source in a loop sample: {unknown}")
+    values = ", ".join(_ROW_SOURCES.get(name, f"control.{name}") for name in NAMES)
+    source = (
+        "def sample_row(step, time_s, measurement, reference, control, applied, limit,"
+        " period_s, compute_s, lateness_s):\n"
+        f"    return ({values})\n"
     )
+    namespace: dict[str, Any] = {}
+    exec(source, namespace)  # noqa: S102  (our own source, from the signal table)
+    return namespace["sample_row"]
+
+
+sample_row = _row_builder()
+sample_row.__doc__ = """One row in the order of :data:`SIGNALS`: sample_row(step, time_s, measurement,
+reference, control, applied, limit, period_s, compute_s, lateness_s).
+
+``measurement`` is a driver's Measurement, ``reference`` a RefSample, ``control`` the
+controller's ControlOutput, ``applied`` the voltages the driver wrote [V], ``limit`` the upper
+voltage limits in force (pitch, yaw) [V], the timings in s."""
 
 
 class PlantKind(StrEnum):
