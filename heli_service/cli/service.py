@@ -345,7 +345,7 @@ def _hooks(view, recorder) -> dict[str, Any]:
         "on_sample": sample,
         "on_idle": idle,
         "on_state": view.on_state,
-        "on_event": recorder.on_event,
+        "on_event": lambda message: recorder.on_event(message.run_id, message.event),
         "on_run_info": recorder.on_run_info,
         **told,
     }

@@ -42,7 +42,6 @@ from heli_service.record.writer import (
 )
 from heli_service.run.result import Event
 from heli_service.run.schema import NAMES, EventKind, Status
-from heli_service.service.protocol import EventMessage
 
 #: How often a block of samples is sent [s]: ~100 rows at 1 kHz, one call per entity (the
 #: live view sends every other block, :data:`~heli_service.record.live_stream.LIVE_BLOCK_S`).
@@ -239,13 +238,14 @@ class LiveRecorder:
         if run.ended is not None and now - run.ended_at >= LINGER_S:
             self._close_run()
 
-    def on_event(self, message: EventMessage) -> None:
-        """A run event into the events panel of its run (a ``run_started`` opens the run)."""
-        if message.run_id in self._closed or not message.run_id:
+    def on_event(self, run_id: str, event: Event) -> None:
+        """Run ``run_id``'s event into the events panel of its run (a ``run_started`` opens
+        the run)."""
+        if run_id in self._closed or not run_id:
             return
-        run = self._open(message.run_id)
+        run = self._open(run_id)
         if run is not None:
-            run.event(message.event)
+            run.event(event)
 
     def _close_run(self) -> None:
         run, self.run = self.run, None
