@@ -160,7 +160,7 @@ class RecorderProcess:
             self._kill()
         return self._error
 
-    def finish(self, props: dict, timeout_s: float = 3.0) -> str | None:
+    def finish(self, props: dict, timeout_s: float) -> str | None:
         """Send the final properties and wait (at most ``timeout_s``) for the file to close.
 
         Returns None when the file was closed whole, else why not (the recorder is killed).

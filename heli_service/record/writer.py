@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from heli_service.config import RecordingConfig
 from heli_service.errors import RecordingError
 from heli_service.record.contract import (
     APPLICATION_ID,
@@ -309,7 +310,8 @@ class Recorder:
         self.flush_interval_s = flush_interval_s
         self.stream_urls = tuple(stream_urls)
         self.background = background
-        self.close_timeout_s = 3.0
+        #: until the run's config says (``recording.close_timeout_s``): its default
+        self.close_timeout_s = RecordingConfig().close_timeout_s
         self.loss: Loss | None = None
         self._told: Event | None = None  #: the loss as told during the run
         self._last = (0, 0.0)  #: step and time of the last row handed over
