@@ -422,7 +422,7 @@ def _by_hand_and_pulses(
 def loop_config(cfg: Config, settings: CheckSettings) -> Config:
     """The closed-loop hold's run: ``cfg`` holding level pitch and the yaw it starts at for
     ``loop_s``, with a soft start (the config's, or the hardware default where it has none)."""
-    soft_start_s = cfg.soft_start_s or SOFT_START_S[str(PlantKind.QUANSER)]
+    soft_start_s = cfg.soft_start_s or SOFT_START_S[str(cfg.plant.kind)]
     data = cfg.model_dump(mode="json")
     for key, value in {
         "run.duration_s": settings.loop_s,
