@@ -5,15 +5,19 @@ when and how that maths becomes machine code.
 
 from __future__ import annotations
 
+import importlib.util
+import inspect
 import os
 import sys
 import time
 from collections.abc import Callable
+from types import ModuleType
+from typing import Any
 
 import numba
 import numpy as np
 
-from heli_service.core.kernels import layout, loop, model, seed
+from heli_service.core.kernels import jit, layout, loop, model
 
 JIT_DISABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") not in ("", "0")
 
@@ -38,7 +42,7 @@ _READY: dict[str, object] = {}
 _NOTICE = _CompileNotice()  # one line per process, whichever kernel compiles first
 
 
-def compiled(function, warm_up: Callable[[], tuple], entry_point: bool = False) -> object:
+def compiled(function, warm_up: Callable[[], tuple], entry_point: bool = False) -> Any:
     """The kernel ``function`` compiled (or loaded from the cache) by calling it once per
     process on ``warm_up()``'s arguments, under the compile notice.
 
@@ -47,13 +51,13 @@ def compiled(function, warm_up: Callable[[], tuple], entry_point: bool = False) 
     call), for a caller that always passes the same types (Controller: float64
     arrays it built, floats). Under NUMBA_DISABLE_JIT, the plain function.
     """
-    name = getattr(function, "__name__", str(function))
+    name = f"{function.__module__}.{getattr(function, '__name__', str(function))}"
     if name not in _READY:
         started = time.perf_counter()
         args = warm_up()
         with numba.core.event.install_listener("numba:compile", _NOTICE):
             function(*args)
-        if entry_point and not JIT_DISABLED:
+        if entry_point and not JIT_DISABLED and hasattr(function, "overloads"):
             signature = tuple(numba.typeof(arg) for arg in args)
             function = function.overloads[signature].entry_point
         _READY[name] = function
@@ -65,31 +69,38 @@ def compiled(function, warm_up: Callable[[], tuple], entry_point: bool = False) 
 _LOAD_S: dict[str, float] = {}
 
 
-def _seed_law(period_s: float = 1e-3) -> np.ndarray:
+def _law(plugin: Any, period_s: float = 1e-3) -> np.ndarray:
+    """A ``law`` array to compile against: the seed's defaults, or the plug-in's."""
     from heli_service.core.controller import ControllerParams, law_parameters
 
-    return law_parameters(ControllerParams(), period_s)
+    if plugin is None:
+        return law_parameters(ControllerParams(), period_s)
+    params = ControllerParams(
+        variant=plugin.name, plugin=plugin, plugin_params=plugin.parameters({})
+    )
+    return law_parameters(params, period_s)
 
 
-def _warm_law_step() -> tuple:
-    law = _seed_law()
-    return (law, loop.initial_state(law), 0.0, 0.1, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+def compiled_law_step(plugin: Any = None):
+    """The ``law_sample`` of the law's loop (:func:`kernels`), ready to call once per sample."""
+    law = _law(plugin)
+    return compiled(
+        kernels(plugin).law_sample,
+        lambda: (law, loop.initial_state(law), 0.0, 0.1, 0.1, *(0.0,) * 8),
+        entry_point=True,
+    )
 
 
-def compiled_law_step():
-    """:func:`~heli_service.core.kernels.loop.law_sample`, ready to call once per sample."""
-    return compiled(loop.law_sample, _warm_law_step, entry_point=True)
-
-
-def _warm_law_step_at() -> tuple:
-    law = _seed_law()
+def compiled_law_step_at(plugin: Any = None):
+    """The ``law_step_at`` of the law's loop (:func:`kernels`), ready to call once per
+    sample."""
+    law = _law(plugin)
     hold = np.array((1.0, 0.0, 0.0))
-    return (law, loop.initial_state(law), hold, 0.0, 0.1, 0.1, 0.0, 0.0)
-
-
-def compiled_law_step_at():
-    """:func:`~heli_service.core.kernels.loop.law_step_at`, ready to call once per sample."""
-    return compiled(loop.law_step_at, _warm_law_step_at, entry_point=True)
+    return compiled(
+        kernels(plugin).law_step_at,
+        lambda: (law, loop.initial_state(law), hold, 0.0, 0.1, 0.1, 0.0, 0.0),
+        entry_point=True,
+    )
 
 
 def _warm_rk4_step() -> tuple:
@@ -105,16 +116,14 @@ def compiled_rk4_step():
     return compiled(model.rk4_step, _warm_rk4_step)
 
 
-def _warm_closed_loop() -> tuple:
-    from heli_service.core.model import SEED_U_MAX_V
+def _warm_closed_loop(law: np.ndarray) -> tuple:
+    from heli_service.core.model import SEED_U_MAX_V, HeliParams
 
-    law = _seed_law()
-    plant_model = law[seed.LAW_WIDTH : seed.LAW_WIDTH + layout.MODEL_WIDTH].copy()
     width = len(layout.ROW_FIELDS)
     return (
         law,
         loop.initial_state(law),
-        plant_model,
+        model.model_array(HeliParams()),
         np.zeros(4),
         np.array((1.0, 0.0, 0.0)),
         1e-3,
@@ -129,9 +138,84 @@ def _warm_closed_loop() -> tuple:
     )
 
 
-def compiled_closed_loop():
-    """:func:`~heli_service.core.kernels.loop.closed_loop`, ready to call."""
-    return compiled(loop.closed_loop, _warm_closed_loop)
+def compiled_closed_loop(plugin: Any = None):
+    """The ``closed_loop`` of the law's loop (:func:`kernels`), ready to call."""
+    law = _law(plugin)
+    return compiled(kernels(plugin).closed_loop, lambda: _warm_closed_loop(law))
+
+
+# -- a plug-in law's own loop ------------------------------------------------------------------
+
+#: the line of :mod:`~heli_service.core.kernels.loop` a plug-in's loop replaces
+_LAW_LINE = "law_step = builtin.law_step\n"
+
+#: what replaces it: the plug-in's step as a module global, wrapped to write the outputs
+_PLUGIN_STEP = """\
+from {module} import {attribute} as _PLUGIN
+from heli_service.core.kernels.plugin import L_OWN as _L_OWN
+from heli_service.core.kernels.plugin import outputs as _outputs
+
+_own_step = _PLUGIN.step
+{plain}
+
+@jit
+def law_step(
+    law, state, t, pitch, yaw, pitch_rate, yaw_rate,
+    ref_pitch, ref_yaw, ref_pitch_rate, ref_yaw_rate, ref_pitch_acc, ref_yaw_acc,
+):
+    v_p, v_y = _own_step(
+        law[_L_OWN:], state[OUT_WIDTH:], t, pitch, yaw, pitch_rate, yaw_rate,
+        ref_pitch, ref_yaw, ref_pitch_rate, ref_yaw_rate, ref_pitch_acc, ref_yaw_acc,
+    )
+    _outputs(law, state, v_p, v_y, pitch - ref_pitch, yaw - ref_yaw)
+"""
+
+#: a plain-Python law's loop runs as Python (numba cannot call it)
+_PLAIN = "\n\ndef jit(function):\n    return function\n"
+
+_LOOPS: dict[str, ModuleType] = {}
+
+
+def kernels(plugin: Any = None) -> ModuleType:
+    """The module of the loop that steps the law: :mod:`~heli_service.core.kernels.loop` for
+    the built-in laws; for a plug-in (heli_service.plugin.PluginLaw), that module's source
+    with its law line naming the plug-in's step, written once under the kernels' cache folder
+    in a file named by a digest of the plug-in's package source. numba caches the loop's
+    compiled code against that file, so an edit of the plug-in is a new file, compiled afresh:
+    nothing compiled from a law's older source is ever loaded (numba's own cache would notice
+    an edit only in the loop's file)."""
+    if plugin is None:
+        return loop
+    from heli_service.plugin import source_digest
+
+    digest = source_digest(plugin)
+    key = f"{plugin.name}_{digest}"
+    if key in _LOOPS:
+        return _LOOPS[key]
+    template = inspect.getsource(loop)
+    if template.count(_LAW_LINE) != 1:
+        raise RuntimeError(f"{loop.__file__}: its law line {_LAW_LINE!r} is not there once")
+    module_name, attribute = plugin.origin.split(":")
+    step = _PLUGIN_STEP.format(
+        module=module_name, attribute=attribute, plain="" if plugin.compiled else _PLAIN
+    )
+    header = f"# generated by heli_service.compiled.kernels for the law {plugin.origin}\n"
+    source = header + template.replace(_LAW_LINE, step)
+    folder = jit.cache_dir() / "laws"
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{key}.py"
+    if not path.exists() or path.read_text() != source:
+        partial = path.with_suffix(f".{os.getpid()}.tmp")
+        partial.write_text(source)
+        partial.replace(path)  # whole or not at all: another process may be importing it
+    name = f"heli_service_law_{key}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    _LOOPS[key] = module
+    return module
 
 
 def warm_all() -> float:

@@ -18,6 +18,8 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PlainSerializer,
+    PlainValidator,
     ValidationError,
     field_validator,
     model_validator,
@@ -41,6 +43,7 @@ from heli_service.core.controller import (
     FunnelPolicy,
     Variant,
 )
+from heli_service.core.laws import LAW_NAME
 from heli_service.core.metrics import DEFAULT_SETTLING_BAND_RAD
 from heli_service.core.model import HeliParams
 from heli_service.core.reference import Hold, Reference, Sine, Steps
@@ -50,6 +53,22 @@ from heli_service.schema import DEFAULT_REALTIME_PRIORITY, PlantKind, is_realtim
 Positive = Annotated[float, Field(gt=0, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(ge=0, allow_inf_nan=False)]
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
+def _law_name(value: object) -> Variant | str:
+    """A built-in law's :class:`Variant`, or a plug-in's name as it is (found when a run
+    builds its law: a recording of a law not installed here still reads)."""
+    if isinstance(value, Variant):
+        return value
+    if not isinstance(value, str) or not LAW_NAME.match(value):
+        raise ValueError(
+            f"a law's name: {', '.join(Variant)} or an installed plug-in's (see `heli laws`)"
+        )
+    return Variant(value) if value in set(Variant) else value
+
+
+#: a law's name in the config: built-in ones as :class:`Variant`
+LawName = Annotated[Variant | str, PlainValidator(_law_name), PlainSerializer(str, return_type=str)]
 
 
 class _Section(BaseModel):
@@ -353,11 +372,32 @@ class ControllerConfig(_Section):
     classic: ClassicConfig = ClassicConfig()
     lqr_i: LqrIConfig = LqrIConfig()
     pid: PidConfig = PidConfig()
+    #: a plug-in law's parameters (its params dataclass's fields: ``heli laws NAME``)
+    law: dict[str, Any] = {}
 
-    def build(self, variant: Variant, seed: int, u_max: tuple[float, float]) -> ControllerParams:
+    def build(
+        self,
+        variant: Variant | str,
+        seed: int,
+        u_max: tuple[float, float],
+        law_from: str | None = None,
+    ) -> ControllerParams:
         """The law's parameters for ``variant``, RBF seed ``seed`` and saturation ``u_max`` [V]
-        (:meth:`Config.controller_params` takes all three from the whole config)."""
-        data = self.model_dump(exclude={"model", "classic", "lqr_i", "pid", "u_max"})
+        (:meth:`Config.controller_params` takes them from the whole config); a plug-in's
+        name is found (:func:`heli_service.plugin.find`, from ``law_from`` if given) and its
+        ``[controller.law]`` validated: a one-line ConfigError for either."""
+        data = self.model_dump(exclude={"model", "classic", "lqr_i", "pid", "u_max", "law"})
+        plugin, plugin_params = None, None
+        if not isinstance(variant, Variant):
+            from heli_service import plugin as plugins
+
+            plugin = plugins.find(variant, law_from)
+            plugin_params = plugin.parameters(self.law)
+        elif self.law:
+            raise ConfigError(
+                f"[controller.law] is a plug-in law's; the built-in law {str(variant)!r} does"
+                f" not take it ({', '.join(self.law)})"
+            )
         return ControllerParams(
             **data,
             u_max=u_max,
@@ -367,6 +407,8 @@ class ControllerConfig(_Section):
             classic=self.classic.build(),
             lqr_i=self.lqr_i.build(),
             pid=self.pid.build(),
+            plugin=plugin,
+            plugin_params=plugin_params,
         )
 
 
@@ -477,7 +519,12 @@ class RunConfig(_Section):
     duration_s: Annotated[float, Field(gt=0, le=86_400, allow_inf_nan=False)] = 20.0
     rate_hz: Annotated[float, Field(ge=1, le=20_000, allow_inf_nan=False)] = 1000.0
     seed: Annotated[int, Field(ge=0)] = 0
-    variant: Variant = _SEED.variant  #: ppc (global, the seed) | no_ppc | classic_ppc
+    #: the law: ppc (global, the seed) | no_ppc | classic_ppc | lqr_i | pid, or an installed
+    #: plug-in's name (``heli laws`` lists them all)
+    variant: LawName = _SEED.variant
+    #: ``module:attribute`` of a plug-in law a local run loaded (``heli run --law``), so
+    #: that every process of the run (a sweep's workers) finds it; not a remote start's
+    law_from: str | None = None
     x0: tuple[Finite, Finite, Finite, Finite] = (0.2, 0.2, 0.2, 0.2)
     realtime: bool = False
     #: real time: the loop sleeps to each deadline and busy-waits only this last stretch
@@ -517,7 +564,8 @@ class ServiceConfig(_Section):
     max_body_bytes: Annotated[int, Field(ge=256, le=1 << 20)] = 8192
     #: the laws an operator's start may name (default every built-in one); a start naming
     #: another is refused before anything is loaded for it
-    laws: Annotated[list[Variant], Field(min_length=1)] = list(Variant)
+    #: (a plug-in's name too, when its package is installed on this machine)
+    laws: Annotated[list[LawName], Field(min_length=1)] = list(Variant)
 
 
 class Config(_Section):
@@ -564,7 +612,9 @@ class Config(_Section):
     def controller_params(self) -> ControllerParams:
         """The control law of this run: ``[controller]`` with ``run.variant``, ``run.seed``
         (the RBF centres) and :meth:`u_max_v`."""
-        return self.controller.build(self.run.variant, self.run.seed, self.u_max_v())
+        return self.controller.build(
+            self.run.variant, self.run.seed, self.u_max_v(), self.run.law_from
+        )
 
 
 def plant_limit(cfg: Config, axis: str) -> str:

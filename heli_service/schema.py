@@ -197,17 +197,24 @@ class Status(StrEnum):
         return self in (Status.COMPLETED, Status.STOPPED)
 
 
-def parse_variants(text: str | None) -> list[Variant]:
+def parse_variants(text: str | None) -> list[Variant | str]:
     """``--variants ppc,lqr_i`` → the laws in that order (None: the seed's three, the paper's
-    comparison; the baselines lqr_i and pid on request); an unknown or repeated name is a
-    one-line ConfigError naming it."""
+    comparison; the baselines lqr_i and pid and installed plug-ins on request); an unknown or
+    repeated name is a one-line ConfigError naming it."""
     if text is None:
         return list(SEED_VARIANTS)
     names = [name.strip() for name in text.split(",")]
+    laws: list[Variant | str] = []
     for name in names:
-        if name not in set(Variant):
-            known = ", ".join(Variant)
-            raise ConfigError(f"--variants: unknown variant {name!r}; use some of: {known}")
+        if name in set(Variant):
+            laws.append(Variant(name))
+            continue
+        from heli_service import plugin
+
+        try:
+            laws.append(plugin.find(name).name)
+        except ConfigError as err:
+            raise ConfigError(f"--variants: {err}") from None
     if len(set(names)) != len(names):
         raise ConfigError(f"--variants names a variant twice: {text}")
-    return [Variant(name) for name in names]
+    return laws

@@ -166,14 +166,38 @@ LiveGrpcPortOpt = Annotated[int, typer.Option(help="With --view: the viewer's gR
 
 
 VariantOpt = Annotated[
-    Variant | None,
+    str | None,
     typer.Option(
         "--variant",
         help="Control law: ppc (global PPC, the seed; default), no_ppc (the seed's ablation), "
         "classic_ppc (conventional PPC), lqr_i (LQR with integral action, Quanser's "
-        "courseware), pid (a PID per axis).",
+        "courseware), pid (a PID per axis), or an installed plug-in's name (heli laws).",
     ),
 ]
+
+LawOpt = Annotated[
+    str | None,
+    typer.Option(
+        "--law",
+        metavar="MODULE:ATTRIBUTE",
+        help="A law of your own, not installed: a heli_service.plugin.PluginLaw importable "
+        "as MODULE:ATTRIBUTE (e.g. my_laws:SMC, with my_laws on PYTHONPATH); the run takes it.",
+    ),
+]
+
+
+def law_overrides(variant: str | None, ppc: bool | None, law: str | None) -> dict[str, Any]:
+    """The ``run.*`` overrides ``--variant``, ``--ppc/--no-ppc`` and ``--law`` stand for
+    (``--law`` loads the law now: a one-line ConfigError for what is wrong with it)."""
+    chosen = chosen_variant(variant, ppc)
+    if law is None:
+        return {} if chosen is None else {"run.variant": str(chosen)}
+    from heli_service import plugin
+
+    loaded = plugin.load(law)
+    if chosen is not None and str(chosen) != loaded.name:
+        raise ConfigError(f"--law {law} is the law {loaded.name!r}, not --variant {chosen}")
+    return {"run.variant": loaded.name, "run.law_from": law}
 
 
 PpcOpt = Annotated[
@@ -182,13 +206,13 @@ PpcOpt = Annotated[
 ]
 
 
-def chosen_variant(variant: Variant | None, ppc: bool | None) -> Variant | None:
+def chosen_variant(variant: str | None, ppc: bool | None) -> str | None:
     """The variant ``--variant`` or its alias ``--ppc/--no-ppc`` names (None: the config's);
     a ConfigError when the two disagree."""
     if ppc is None:
         return variant
     alias = Variant.PPC if ppc else Variant.NO_PPC
-    if variant is not None and variant is not alias:
+    if variant is not None and variant != alias:
         flag = "--ppc" if ppc else "--no-ppc"
         raise ConfigError(f"{flag} contradicts --variant {variant}; give one of them")
     return alias

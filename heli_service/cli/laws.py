@@ -14,7 +14,7 @@ from typing import Annotated, Any
 
 import typer
 
-from heli_service.cli.common import out
+from heli_service.cli.common import err, out
 from heli_service.errors import ConfigError
 
 #: a law's parameters: (config section, parameter dataclass, fields that are not its own)
@@ -55,7 +55,12 @@ def _parameters(variant: str) -> list[tuple[str, Any, str]]:
 
     law = law_of(variant)
     sections: list[tuple[str, type, set[str]]]
-    if law.params in ("lqr_i", "pid"):
+    if law.params == "law":  # a plug-in's
+        from heli_service import plugin
+
+        own_params = plugin.find(variant).params
+        sections = [] if own_params is None else [("controller.law", own_params, set())]
+    elif law.params in ("lqr_i", "pid"):
         own: type = LqrIParams if law.params == "lqr_i" else PidParams
         sections = [(f"controller.{law.params}", own, set())]
     else:
@@ -78,18 +83,35 @@ def laws(
         str | None, typer.Argument(help="A law's name: its whole doc and its parameters.")
     ] = None,
 ) -> None:
-    """The control laws a run can take (--variant NAME), each with its parameters."""
+    """The control laws a run can take (--variant NAME), each with its parameters: the
+    built-in ones and every plug-in an installed package names (entry points
+    heli_service.laws)."""
     from rich.markup import escape
     from rich.table import Table
 
-    from heli_service.core.laws import LAWS
+    from heli_service import plugin
+    from heli_service.core.laws import LAWS, law_of
 
-    if name is not None and name not in {str(v) for v in LAWS}:
-        known = ", ".join(str(v) for v in LAWS)
+    every = [*LAWS.values()]
+    broken: list[str] = []
+    for installed in sorted(plugin.installed()):
+        if name not in (None, installed):
+            continue
+        try:  # an installed package's law that does not load is said, not fatal
+            every.append(law_of(plugin.find(installed).name))
+        except ConfigError as exc:
+            broken.append(f"{installed}: not loadable: {exc}")
+    if name is not None and name not in {str(law.name) for law in every}:
+        if broken:
+            raise ConfigError(broken[0])
+        known = ", ".join(str(law.name) for law in every)
         raise ConfigError(f"no law named {name!r}; the laws are: {known} (see `heli laws`)")
-    chosen = [law for law in LAWS.values() if name in (None, str(law.name))]
+    chosen = [law for law in every if name in (None, str(law.name))]
     for law in chosen:
-        out.print(f"{law.name}: {law.doc}" + ("" if law.funnel else " (no funnel)"))
+        origin = "" if law.name in LAWS else f" [from {plugin.find(str(law.name)).origin}]"
+        out.print(
+            escape(f"{law.name}: {law.doc}" + ("" if law.funnel else " (no funnel)") + origin)
+        )
         if name is not None:
             module = importlib.import_module(law.doc_module)
             out.print(escape(inspect.cleandoc(module.__doc__ or "")), highlight=False)
@@ -101,3 +123,5 @@ def laws(
             table.add_row(key, escape(shown), escape(doc))  # "[s]" is a unit, not markup
         out.print(table)
         out.print("")
+    for line in broken:
+        err.print(escape(line), highlight=False)

@@ -17,6 +17,7 @@ from heli_service.cli.common import (
     ConfigOpt,
     DurationOpt,
     JsonOpt,
+    LawOpt,
     LiveGrpcPortOpt,
     LiveWebOpt,
     LiveWebPortOpt,
@@ -30,10 +31,10 @@ from heli_service.cli.common import (
     VariantOpt,
     X0Opt,
     YesOpt,
-    chosen_variant,
     confirm_hardware,
     err,
     experiment_config,
+    law_overrides,
     metrics_table,
     out,
     say_error,
@@ -136,6 +137,7 @@ def execute(
 def run(
     variant: VariantOpt = None,
     ppc: PpcOpt = None,
+    law: LawOpt = None,
     duration: DurationOpt = None,
     rate: RateOpt = None,
     config_file: ConfigOpt = None,
@@ -161,10 +163,7 @@ def run(
     view_grpc_port: LiveGrpcPortOpt = DEFAULT_GRPC_PORT,
 ) -> None:
     """Run one experiment (the paper's scenario in simulation by default) and print its metrics."""
-    extra: dict[str, Any] = {}
-    law = chosen_variant(variant, ppc)
-    if law is not None:
-        extra["run.variant"] = str(law)
+    extra: dict[str, Any] = law_overrides(variant, ppc, law)
     if no_record:
         extra["recording.enabled"] = False
     cfg = experiment_config(

@@ -293,7 +293,7 @@ def compare(
         out.print(f"{name}: {path}")
 
 
-def labels_now(labels: list[str] | None, variants: list[Variant]) -> list[str]:
+def labels_now(labels: list[str] | None, variants: list[Variant | str]) -> list[str]:
     """The labels of the runs made now: one per variant (the variants' names unless given)."""
     from heli_service.record import compare as cmp
 
@@ -309,7 +309,7 @@ def labels_now(labels: list[str] | None, variants: list[Variant]) -> list[str]:
 
 
 def runs_made_now(
-    cfg: config_mod.Config, labels: list[str], variants: list[Variant], show_progress: bool
+    cfg: config_mod.Config, labels: list[str], variants: list[Variant | str], show_progress: bool
 ) -> tuple[list[RecordedRun], dict[str, str]]:
     """Run ``cfg`` once per variant (unrecorded): the runs, and label → reason of the variants
     that could not start (infeasible). Any other failed run, or no run at all, ends the command."""

@@ -32,7 +32,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import StrEnum
-from typing import Literal, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -61,6 +61,11 @@ class Variant(StrEnum):
     def seed_family(self) -> bool:
         """One of the seed's three: the adaptive law with a funnel (or its ablation)."""
         return self in SEED_VARIANTS
+
+
+def seed_family(variant: Variant | str) -> bool:
+    """``variant`` is one of the seed's three (a plug-in's name is not)."""
+    return isinstance(variant, Variant) and variant.seed_family
 
 
 #: the seed's law and its two funnels' variants: the paper's comparison, ``heli compare``'s
@@ -104,7 +109,8 @@ class ControllerParams:
     rbf_seed: int = 0  #: seed of the centre draw
     u_max: tuple[float, float] = (SEED_U_MAX_V, SEED_U_MAX_V)  #: saturation designed for [V]
     gain_floor: float = 0.05  #: lower bound of the secant slope H
-    variant: Variant = Variant.PPC  #: which law (see :class:`Variant`)
+    #: which law (see :class:`Variant`), or a plug-in's name (then ``plugin`` is that law)
+    variant: Variant | str = Variant.PPC
     funnel_policy: FunnelPolicy = "reanchor"  #: the global law's (``classic`` has its own)
     funnel_margin: float = 1e-3  #: |Ψ| (or |ẽ|) ≥ 1 − margin counts as reaching the funnel
     #: how v is solved from both axes' demands: ``seed`` (v = (P H)⁻¹ rhs, the paper's) or
@@ -114,6 +120,10 @@ class ControllerParams:
     classic: ClassicFunnel = field(default_factory=ClassicFunnel)  #: the ``classic_ppc`` funnel
     lqr_i: LqrIParams = field(default_factory=LqrIParams)  #: the ``lqr_i`` baseline
     pid: PidParams = field(default_factory=PidParams)  #: the ``pid`` baseline
+    #: a plug-in law (heli_service.plugin.PluginLaw) when ``variant`` names one, and its
+    #: parameters (an instance of its ``params``)
+    plugin: Any = None
+    plugin_params: Any = None
 
     def classic_funnel(self) -> tuple[float, float, float]:
         """The conventional funnel's (ρ0 [rad], ρ∞ [rad], l [1/s]), unset values derived."""
@@ -140,11 +150,15 @@ def rbf_centres(params: ControllerParams) -> np.ndarray:
 
 def law_parameters(params: ControllerParams, period_s: float) -> np.ndarray:
     """The kernel's ``law`` array of ``params.variant``'s law at the sample period
-    ``period_s`` [s]: the seed's (:func:`heli_service.core.kernels.seed.parameters`, the
+    ``period_s`` [s]: a plug-in's (its ``pack``), the seed's (:func:`heli_service.core.kernels.seed.parameters`, the
     centres drawn here) or a baseline's (its gains designed here: LQR-I's by
     python-control from the nominal model, :func:`~heli_service.core.baselines.lqr_i_gains`)."""
-    from heli_service.core.kernels import baseline, lqr_i, pid, seed
+    from heli_service.core.kernels import baseline, lqr_i, pid, plugin, seed
 
+    if params.plugin is not None:
+        law = params.plugin
+        own = law.law_floats(params.plugin_params, params.model, period_s)
+        return plugin.parameters(params.u_max, law.state_size, own)
     if params.variant is Variant.LQR_I or params.variant is Variant.PID:
         chosen = params.lqr_i if params.variant is Variant.LQR_I else params.pid
         block = baseline.feedforward_block(

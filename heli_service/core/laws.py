@@ -8,6 +8,7 @@ funnel has no funnel panel and no funnel metrics, not columns of NaN that look l
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 from heli_service.core.controller import Variant
@@ -23,11 +24,13 @@ INTEGRAL_SIGNALS = OUT_FIELDS[O_INTEGRAL : O_INTEGRAL + 2]
 class Law:
     """One law of the bench."""
 
-    name: Variant
+    name: Variant | str  #: a built-in's Variant, or a plug-in's name (heli_service.plugin)
     doc: str  #: one line
     own_signals: tuple[str, ...]  #: the signals only this law has (names of schema.SIGNALS)
     funnel: bool  #: it has a funnel (bound, Ψ) to judge and to draw
-    params: str  #: its parameters' field of ControllerParams ("" : the seed's own fields)
+    #: its parameters' field of ControllerParams ("": the seed's own fields; "law": a
+    #: plug-in's, ``[controller.law]``)
+    params: str
     doc_module: str  #: the module whose docstring is its whole doc (``heli laws NAME``)
 
 
@@ -36,7 +39,7 @@ _BASELINE = (INTEGRAL_SIGNALS, False)
 _SEED_DOC, _BASELINE_DOC = "heli_service.core.controller", "heli_service.core.baselines"
 
 LAWS: dict[Variant, Law] = {
-    law.name: law
+    Variant(law.name): law
     for law in (
         Law(Variant.PPC, "the seed's adaptive RBF-NN law with global PPC", *_SEED, "", _SEED_DOC),
         Law(Variant.NO_PPC, "the seed's law without PPC (its ablation)", *_SEED, "", _SEED_DOC),
@@ -68,6 +71,27 @@ LAWS: dict[Variant, Law] = {
 LAW_ONLY_SIGNALS = frozenset(name for law in LAWS.values() for name in law.own_signals)
 
 
+#: what a law's name may be (a plug-in's too): it is a config value, a file name and a label
+LAW_NAME = re.compile(r"^[a-z][a-z0-9_]{0,39}$")
+
+#: the plug-in laws this process has found (:mod:`heli_service.plugin` registers them)
+_PLUGINS: dict[str, Law] = {}
+
+
+def register(law: Law) -> None:
+    """Know the plug-in law ``law`` by its name from now on."""
+    _PLUGINS[str(law.name)] = law
+
+
 def law_of(variant: str) -> Law:
-    """The law named ``variant`` (a :class:`Variant` value)."""
-    return LAWS[Variant(variant)]
+    """The law named ``variant``: a built-in one, a plug-in this process has found, or (a
+    recording of a law not installed here) one with no signals of its own and no funnel."""
+    if variant in _BUILTIN_NAMES:
+        return LAWS[Variant(variant)]
+    known = _PLUGINS.get(variant)
+    if known is not None:
+        return known
+    return Law(variant, "a law not installed here", (), False, "law", "")
+
+
+_BUILTIN_NAMES = frozenset(str(v) for v in Variant)

@@ -460,7 +460,9 @@ def ratio(value: Any, reference: Any) -> float | None:
     return None if math.isnan(quotient) else quotient
 
 
-def same_conditions(cfg: Config, variants: Sequence[Variant] = tuple(Variant)) -> list[Config]:
+def same_conditions(
+    cfg: Config, variants: Sequence[Variant | str] = tuple(Variant)
+) -> list[Config]:
     """``cfg`` once per variant (default the seed's three): identical but for ``run.variant``."""
     return [
         cfg.model_copy(update={"run": cfg.run.model_copy(update={"variant": variant})})

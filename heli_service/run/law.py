@@ -19,6 +19,7 @@ from heli_service.core.controller import (
     FunnelEvent,
     Variant,
     law_parameters,
+    seed_family,
 )
 from heli_service.core.model import AXES
 from heli_service.core.reference import RefSample
@@ -26,8 +27,8 @@ from heli_service.core.reference import RefSample
 
 class Controller:
     """Typed wrapper of the compiled law ``params.variant`` names (the seed's
-    :func:`heli_service.core.kernels.seed.step` or a baseline's, through
-    :func:`heli_service.core.kernels.loop.law_step`); one instance per run. The law's state
+    :func:`heli_service.core.kernels.seed.step`, a baseline's or a plug-in's, through its
+    loop's ``law_step``: :func:`heli_service.compiled.kernels`); one instance per run. The law's state
     lives in one float64 array the kernel updates.
 
     Parameters
@@ -60,7 +61,7 @@ class Controller:
         #: Ŵ (nodes, 2), a view of the state (the seed family's; (0, 2) for a baseline)
         self.weights = (
             seed.weights_of(self.state, self.params.nodes)
-            if self.params.variant.seed_family
+            if seed_family(self.params.variant)
             else np.empty((0, 2))
         )
         self._out = loop.outputs_of(self.state)
@@ -70,7 +71,7 @@ class Controller:
         """Ξ̂ per axis (pitch, yaw); NaN for a baseline, which has none."""
         from heli_service.core.kernels.seed import S_XI_P, S_XI_Y
 
-        if not self.params.variant.seed_family:
+        if not seed_family(self.params.variant):
             return math.nan, math.nan
         return float(self.state[S_XI_P]), float(self.state[S_XI_Y])
 
@@ -101,7 +102,7 @@ class Controller:
         if step is None:
             from heli_service.compiled import compiled_law_step
 
-            step = self._step = compiled_law_step()
+            step = self._step = compiled_law_step(self.params.plugin)
         control, event = step(
             self.law,
             self.state,
@@ -136,7 +137,7 @@ class Controller:
         if step is None:
             from heli_service.compiled import compiled_law_step_at
 
-            step = self._step_at = compiled_law_step_at()
+            step = self._step_at = compiled_law_step_at(self.params.plugin)
         control, event, ref = step(
             self.law, self.state, reference, t, pitch, yaw, pitch_rate, yaw_rate
         )

@@ -720,7 +720,7 @@ def run_experiment(
             # at the first sample it would make the first deadlines late
             from heli_service.compiled import compiled_law_step_at
 
-            compiled_law_step_at()
+            compiled_law_step_at(cfg.controller_params().plugin)
         driver = driver or open_plant(cfg)
     except BaseException:
         discard_taps(taps)

@@ -56,8 +56,8 @@ class KernelLoop:
         from heli_service.core.kernels import loop
         from heli_service.core.kernels.model import model_array
 
-        self._loop = compiled_closed_loop()
         params = cfg.controller_params()
+        self._loop = compiled_closed_loop(params.plugin)
         self.period_s = plant.period_s
         self.law = controller.law_parameters(params, self.period_s)
         self.state = loop.initial_state(self.law)

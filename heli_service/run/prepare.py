@@ -16,7 +16,7 @@ from heli_service.config import Config
 from heli_service.run.result import RunInfo, new_run_info
 from heli_service.run.rig_check import start_warnings
 from heli_service.run.safety import check_reference, check_start
-from heli_service.schema import EventKind, PlantKind
+from heli_service.schema import EventKind, PlantKind, Variant
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,7 +45,8 @@ def prepare_run(
     """Check a start of ``cfg`` and name the run; ConfigError (or DriverError: a quanser card
     without its amplifier gains) before anything is opened.
 
-    The checks: the safety envelope and the voltage ceilings
+    The checks: a plug-in law is installed (or loadable from ``run.law_from``) and its
+    ``[controller.law]`` valid, the safety envelope and the voltage ceilings
     (:func:`~heli_service.run.safety.check_start`), a reference that stays inside 90 % of the
     envelope and, on hardware, within what the rig can follow
     (:func:`~heli_service.run.safety.check_reference`). The recording goes to ``record``, else
@@ -54,6 +55,8 @@ def prepare_run(
     """
     check_start(cfg)
     check_reference(cfg.reference, cfg)
+    if not isinstance(cfg.run.variant, Variant):  # a plug-in: found, its parameters valid
+        cfg.controller_params()
     if cfg.plant.kind is PlantKind.QUANSER:
         from drivers.quanser import require_gains
 

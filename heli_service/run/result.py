@@ -66,7 +66,7 @@ class RunInfo:
 
     run_id: str
     started_utc: datetime
-    variant: Variant
+    variant: Variant | str  #: the law's name (a plug-in's is a str)
     plant_kind: str  #: a :class:`~heli_service.schema.PlantKind` value
     config: Config
     version: str = __version__

@@ -188,7 +188,7 @@ class StartRequest(_Request):
     plant: PlantKind = PlantKind.SIM  #: hardware as configured for the rig
     #: a classic_ppc start the law cannot make (|e(0)| ≥ rho0 at the first measurement) is
     #: accepted and ends before its first voltage, status ``infeasible`` (as in ``heli run``)
-    variant: Variant = Variant.PPC
+    variant: config_mod.LawName = Variant.PPC  #: a built-in law, or an allowed installed plug-in
     duration_s: Annotated[float, Field(gt=0, le=MAX_DURATION_S, allow_inf_nan=False)] = (
         config_mod.RunConfig().duration_s
     )

@@ -263,7 +263,7 @@ STATUS_STATS_AGE_S = 0.25
 STATUS_STATS_WORK_S = 0.8e-3
 
 
-def allowed_law(variant: Variant, allowed: Sequence[Variant]) -> None:
+def allowed_law(variant: Variant | str, allowed: Sequence[Variant | str]) -> None:
     """ConfigError unless ``variant`` is one of the service's ``[service] laws``."""
     if variant not in allowed:
         names = ", ".join(str(law) for law in allowed)

@@ -92,7 +92,7 @@ def default_chunk_size(tasks: int, workers: int) -> int:
 def make_plan(
     base: Config,
     vary_items: Sequence[str],
-    variants: Sequence[Variant],
+    variants: Sequence[Variant | str],
     *,
     random: int | None = None,
     seed: int = 0,

@@ -28,6 +28,8 @@ L_KIND = 0
 #: the laws the kernels know, by the name a run's config gives them
 LAW_KIND = {"ppc": 0, "no_ppc": 0, "classic_ppc": 0, "lqr_i": 1, "pid": 2}
 SEED_LAW, LQR_I_LAW, PID_LAW = 0, 1, 2
+#: a law from another package (:mod:`heli_service.plugin`), stepped by a loop of its own
+PLUGIN_LAW = 3
 
 #: funnel actions: 0 none, then the names the events carry; a policy is one of 1, 3, 4
 ACTIONS = ("", "reanchor", "reanchor+clamp", "clamp", "abort")

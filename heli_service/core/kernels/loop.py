@@ -1,9 +1,9 @@
-"""One sample of whichever law a ``law`` array names, and whole blocks of an offline closed
-loop (the law and the ideal simulated plant) in one kernel call.
+"""One sample of a law for a caller in Python, and whole blocks of an offline closed loop (the
+law and the ideal simulated plant) in one kernel call.
 
-The laws are called as module globals, not passed as arguments: numba caches a function that
-calls a global, and recompiles one that takes a function argument in every new process
-(``../shared/notes/numba-dask.md``).
+The law is called as a module global (:data:`law_step`), not passed as an argument: numba
+caches a function that calls a global, and recompiles one that takes a function argument in
+every new process (``../shared/notes/numba-dask.md``).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from heli_service.core.kernels import lqr_i, pid, seed
+from heli_service.core.kernels import builtin, plugin
 from heli_service.core.kernels.jit import jit
 from heli_service.core.kernels.layout import (
     L_KIND,
@@ -21,51 +21,18 @@ from heli_service.core.kernels.layout import (
     LOOP_DONE,
     LOOP_MEASUREMENT,
     LOOP_NOT_FINITE,
-    LQR_I_LAW,
     O_ABORT,
     O_EVENT,
     OUT_WIDTH,
-    SEED_LAW,
+    PLUGIN_LAW,
 )
 from heli_service.core.kernels.model import rk4_step
 from heli_service.core.kernels.reference import reference_at
 
-
-@jit
-def law_step(
-    law: np.ndarray,
-    state: np.ndarray,
-    t: float,
-    pitch: float,
-    yaw: float,
-    pitch_rate: float,
-    yaw_rate: float,
-    ref_pitch: float,
-    ref_yaw: float,
-    ref_pitch_rate: float,
-    ref_yaw_rate: float,
-    ref_pitch_acc: float,
-    ref_yaw_acc: float,
-) -> None:
-    """One sample at ``t`` [s since run start] of the law ``law`` names (slot
-    :data:`~.layout.L_KIND`) for the measurement (rad, rad/s) and the reference (rad, rad/s):
-    its state is updated in place and its outputs written into the state's output slots."""
-    kind = int(law[L_KIND])
-    if kind == SEED_LAW:
-        seed.step(
-            law, state, t, pitch, yaw, pitch_rate, yaw_rate,
-            ref_pitch, ref_yaw, ref_pitch_rate, ref_yaw_rate, ref_pitch_acc, ref_yaw_acc,
-        )  # fmt: skip
-    elif kind == LQR_I_LAW:
-        lqr_i.step(
-            law, state, t, pitch, yaw, pitch_rate, yaw_rate,
-            ref_pitch, ref_yaw, ref_pitch_rate, ref_yaw_rate, ref_pitch_acc, ref_yaw_acc,
-        )  # fmt: skip
-    else:
-        pid.step(
-            law, state, t, pitch, yaw, pitch_rate, yaw_rate,
-            ref_pitch, ref_yaw, ref_pitch_rate, ref_yaw_rate, ref_pitch_acc, ref_yaw_acc,
-        )  # fmt: skip
+# The one sample every function below steps. A plug-in law's loop is this module's source with
+# this line replaced by its own step (heli_service.compiled.plugin_loop): numba then caches it
+# against the plug-in's source too. Keep it one line, spelled exactly so.
+law_step = builtin.law_step
 
 
 @jit
@@ -129,9 +96,6 @@ def law_step_at(
         law, state, t, pitch, yaw, pitch_rate, yaw_rate, rp, ry, rpr, ryr, rpa, rya
     )
     return control, event, sample
-
-
-# -- the whole closed loop: the law and the ideal simulated plant ------------------------------
 
 
 # -- the whole closed loop: the law and the ideal simulated plant ------------------------------
@@ -229,10 +193,9 @@ def closed_loop(
 # -- the arrays the kernels take, from the typed parameters (plain Python) ----------------------
 def initial_state(law: np.ndarray) -> np.ndarray:
     """The ``state`` array a run of the law ``law`` starts from."""
-    kind = int(law[L_KIND])
-    if kind == SEED_LAW:
-        return seed.initial_state(int(law[seed.L_NODES]))
-    return lqr_i.initial_state() if kind == LQR_I_LAW else pid.initial_state()
+    if int(law[L_KIND]) == PLUGIN_LAW:
+        return plugin.initial_state(law)
+    return builtin.initial_state(law)
 
 
 def outputs_of(state: np.ndarray) -> np.ndarray:
