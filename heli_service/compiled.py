@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib.util
 import inspect
+import math
 import os
 import sys
 import time
@@ -116,7 +117,7 @@ def compiled_rk4_step():
     return compiled(model.rk4_step, _warm_rk4_step)
 
 
-def _warm_closed_loop(law: np.ndarray) -> tuple:
+def _warm_closed_loop(law: np.ndarray, count: int = 2) -> tuple:
     from heli_service.core.model import SEED_U_MAX_V, HeliParams
 
     width = len(layout.ROW_FIELDS)
@@ -131,10 +132,10 @@ def _warm_closed_loop(law: np.ndarray) -> tuple:
         np.array((-SEED_U_MAX_V, SEED_U_MAX_V, -SEED_U_MAX_V, SEED_U_MAX_V)),
         np.array((1.0, 3.0)),
         0,
-        2,
-        np.zeros((2, width)),
+        count,
+        np.zeros((count, width)),
         np.arange(width, dtype=np.int64),
-        np.zeros((4, layout.EVENT_WIDTH)),
+        np.zeros((2 * count, layout.EVENT_WIDTH)),
     )
 
 
@@ -142,6 +143,21 @@ def compiled_closed_loop(plugin: Any = None):
     """The ``closed_loop`` of the law's loop (:func:`kernels`), ready to call."""
     law = _law(plugin)
     return compiled(kernels(plugin).closed_loop, lambda: _warm_closed_loop(law))
+
+
+def cost_per_sample_s(plugin: Any = None, samples: int = 2000) -> float:
+    """Seconds per sample of the law's offline closed loop here and now (a hold at 0 from
+    x0 = 0 on the nominal plant, ``samples`` of them, the best of three): what a sweep says
+    of a plain-Python law, beside the seed's."""
+    run = compiled_closed_loop(plugin)
+    law = _law(plugin)
+    best = math.inf
+    for _ in range(3):
+        args = _warm_closed_loop(law, samples)
+        started = time.perf_counter()
+        run(*args)
+        best = min(best, time.perf_counter() - started)
+    return best / samples
 
 
 # -- a plug-in law's own loop ------------------------------------------------------------------

@@ -168,18 +168,19 @@ def zenoh_client(endpoint: str):
 
 
 @contextmanager
-def serving(recordings: Path):
-    """``heli serve`` (the relaxed config) on a free loopback port: (its process, a client
-    session to it, its endpoint); SIGTERM at the end, then SIGKILL."""
+def serving(recordings: Path, config_file: Path = RELAXED, env: dict[str, str] | None = None):
+    """``heli serve`` (the relaxed config unless ``config_file``) on a free loopback port: (its
+    process, a client session to it, its endpoint); SIGTERM at the end, then SIGKILL."""
     import zenoh
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     proc = subprocess.Popen(
         [heli_exe(), "serve", "--listen", endpoint, "--recordings", str(recordings)]
-        + ["--config", str(RELAXED)],
+        + ["--config", str(config_file)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        env=env,
     )
     try:
         line = proc.stdout.readline()

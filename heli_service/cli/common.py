@@ -206,6 +206,18 @@ PpcOpt = Annotated[
 ]
 
 
+def laws_with(variants: str | None, law: str | None) -> tuple[str | None, dict[str, Any]]:
+    """``--variants`` and ``--law`` of a compare or a sweep: the law loaded now (a one-line
+    ConfigError for what is wrong with it), the variants (default: ppc and that law) and
+    the override that lets every run's process find it."""
+    if law is None:
+        return variants, {}
+    from heli_service import plugin
+
+    loaded = plugin.load(law)
+    return variants or f"ppc,{loaded.name}", {"run.law_from": law}
+
+
 def chosen_variant(variant: str | None, ppc: bool | None) -> str | None:
     """The variant ``--variant`` or its alias ``--ppc/--no-ppc`` names (None: the config's);
     a ConfigError when the two disagree."""

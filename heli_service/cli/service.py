@@ -391,7 +391,12 @@ def cmd(
     op: Annotated[str, typer.Argument(help=" | ".join(OPS))],
     body: Annotated[str | None, typer.Option(help="JSON request body.")] = None,
     duration: DurationOpt = None,
-    variant: Annotated[str | None, typer.Option(help="start: ppc, no_ppc or classic_ppc.")] = None,
+    variant: Annotated[
+        str | None,
+        typer.Option(
+            help="start: a law the service allows (ppc, no_ppc, classic_ppc, lqr_i, pid, an installed plug-in: [service] laws)."
+        ),
+    ] = None,
     x0: X0Opt = None,
     rig: RigOpt = None,
     connect: ConnectOpt = DEFAULT_ENDPOINT,

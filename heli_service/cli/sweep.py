@@ -17,10 +17,12 @@ from heli_service.cli.common import (
     ConfigOpt,
     DurationOpt,
     JsonOpt,
+    LawOpt,
     SetOpt,
     err,
     experiment_config,
     fmt,
+    laws_with,
     out,
     say_note,
 )
@@ -38,6 +40,30 @@ VaryOpt = Annotated[
         "SPEC a:b:n (n points from a to b) or a,b,c. Repeat for more keys.",
     ),
 ]
+
+
+def _say_uncompiled(names: list[str]) -> None:
+    """One line per plain-Python plug-in law of the sweep: what a sample of it costs here,
+    beside the seed's compiled law."""
+    from heli_service import plugin
+
+    slow = [
+        found
+        for name in names
+        if name not in plugin.builtin_names() and not (found := plugin.find(name)).compiled
+    ]
+    if not slow:
+        return
+    from heli_service.compiled import cost_per_sample_s
+
+    seed_s = cost_per_sample_s()
+    for law in slow:
+        cost = cost_per_sample_s(law, samples=500)
+        say_note(
+            f"law {law.name!r} is plain Python (its step is not a numba function): "
+            f"{cost * 1e6:.0f} µs per sample here, {cost / seed_s:.0f}× the seed's compiled "
+            "law; the sweep runs it as it is"
+        )
 
 
 def sweep(
@@ -77,6 +103,7 @@ def sweep(
     resume: Annotated[
         bool, typer.Option("--resume", help="Finish an interrupted sweep in --out.")
     ] = False,
+    law: LawOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
     """Run scenarios × variants; write results.parquet, robustness.png, sweep.rrd; summarise."""
@@ -91,11 +118,12 @@ def sweep(
     if worst < 0:
         raise ConfigError(f"--worst must be ≥ 0, got {worst}")
     folder = SweepDir(out_dir)
+    variants, extra = laws_with(variants, law)
     chosen = parse_variants(variants)
     n_workers = workers or local_workers()
     described = None  # --resume with only --out: the stored sweep, as it was planned
     if vary or not resume:
-        base = experiment_config(config_file, set_, duration=duration)
+        base = experiment_config(config_file, set_, duration=duration, extra=extra)
         described = make_plan(
             base, vary or [], chosen, random=random, seed=seed, chunk_size=chunk, workers=n_workers
         )
@@ -106,6 +134,7 @@ def sweep(
             f"runs of {plan.base['run']['duration_s']:g} s end before run.settle_s = "
             f"{settle_s:g} s: outcomes are judged on whole runs (--set run.settle_s=… to change)"
         )
+    _say_uncompiled(list(plan.variants))
     start = time.perf_counter()
     ran = _run_with_progress(folder, plan, scheduler, n_workers, out_dir)
     wall_s = time.perf_counter() - start

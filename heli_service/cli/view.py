@@ -25,12 +25,14 @@ from heli_service.cli.common import (
     ConfigOpt,
     DurationOpt,
     JsonOpt,
+    LawOpt,
     RateOpt,
     SeedOpt,
     SetOpt,
     X0Opt,
     experiment_config,
     fmt,
+    laws_with,
     metrics_table,
     out,
     say_error,
@@ -259,6 +261,7 @@ def compare(
     x0: X0Opt = None,
     seed: SeedOpt = None,
     set_: SetOpt = None,
+    law: LawOpt = None,
     as_json: JsonOpt = False,
 ) -> None:
     """Compare the variants on identical conditions (or recorded runs): one recording, a
@@ -268,7 +271,7 @@ def compare(
     label_list = [x.strip() for x in labels.split(",")] if labels else None
     infeasible: dict[str, str] = {}
     if recordings:
-        given = (duration, rate, config_file, x0, seed, variants)
+        given = (duration, rate, config_file, x0, seed, variants, law)
         if any(v is not None for v in given) or set_:
             raise ConfigError(
                 "run options (--variants, --duration, --config, …) apply only when no "
@@ -278,7 +281,10 @@ def compare(
         checked_comparison(runs)
         outputs = Outputs.checked(record, figure, metrics, config_mod.RecordingConfig().dir, size)
     else:
-        cfg = experiment_config(config_file, set_, duration=duration, rate=rate, x0=x0, seed=seed)
+        variants, extra = laws_with(variants, law)
+        cfg = experiment_config(
+            config_file, set_, duration=duration, rate=rate, x0=x0, seed=seed, extra=extra
+        )
         chosen = parse_variants(variants)
         names = labels_now(label_list, chosen)
         outputs = Outputs.checked(record, figure, metrics, cfg.recording.dir, size)
