@@ -20,13 +20,23 @@ Prints:
 4. a plain per-sample numpy loop: bench_run.py's straightforward numpy transcription of the
    same law (checked there to give the same v), stepped over a recorded paper run's
    measurements (the law alone, no plant: a lower bound on such a loop's cost).
+
+5. the compiled limit (issue 26.5), per law of ``--laws`` (default ppc,lqr_i), each timed as
+   a whole process, side by side: ``benchmarks/sweep_bare.py`` (the same scenarios' closed
+   loops in one numba call, ``prange`` over them, nothing else) and ``heli sweep`` of the same
+   grid (the CLI as a user runs it: plan, workers, metrics, the table, the map, the worst
+   runs' recording); µs per scenario-sample of each, the bare kernel's own, and the ratio
+   (the target: ≤ 1.3×). ``--rounds`` alternates them that many times.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -78,6 +88,40 @@ def one_sweep(scenarios: int, duration_s: float, workers: int) -> tuple[int, flo
     return samples, wall, sum(w for done in ran for w in done.wall_s)
 
 
+HERE = Path(__file__).parent
+GRID = ("x0.yaw=-2:2", "plant.scale.m=0.8:1.2", "plant.scale.Kyy=0.8:1.2")  #: sweep_bare's
+
+
+def _timed(argv: list[str]) -> tuple[float, str]:
+    started = time.perf_counter()
+    done = subprocess.run(argv, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - started
+    if done.returncode != 0:
+        raise SystemExit(f"{' '.join(argv[:3])}… failed: {done.stderr.strip()[-400:]}")
+    return wall, done.stdout
+
+
+def compiled_limit(law: str, scenarios: int, duration_s: float) -> tuple[float, float, float]:
+    """(bare process [s], its kernel [s], heli sweep process [s]) per scenario-sample."""
+    bare = [sys.executable, str(HERE / "sweep_bare.py"), "--variant", law]
+    bare += ["--scenarios", str(scenarios), "--duration", f"{duration_s:g}"]
+    wall_bare, printed = _timed(bare)
+    figures = json.loads(printed.strip().splitlines()[-1])
+    samples = figures["scenario_samples"]
+    heli = str(Path(sys.executable).with_name("heli"))
+    with tempfile.TemporaryDirectory() as folder:
+        argv = [heli, "sweep", "--out", str(Path(folder) / "s"), "--variants", law, "--json"]
+        argv += ["--random", str(scenarios), "--seed", "0", "--duration", f"{duration_s:g}"]
+        for item in GRID:
+            argv += ["--vary", item]
+        wall_sweep, printed = _timed(argv)
+    swept = json.loads(printed)
+    swept_samples = sum(int(v.get("scenario_samples", 0)) for v in [swept]) or samples
+    if swept_samples != samples:
+        print(f"  note: heli sweep ran {swept_samples} scenario-samples, the bare loop {samples}")
+    return wall_bare / samples, figures["kernel_s"] / samples, wall_sweep / samples
+
+
 def numpy_loop(samples: int = 2000) -> float:
     """Median wall time per sample [s] of the naive numpy law over a 2 s paper run."""
     cfg = config.load(overrides={"run.duration_s": samples / 1000.0})
@@ -94,6 +138,8 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=5.0, help="run length [s]")
     parser.add_argument("--reps", type=int, default=3, help="single runs for the loop figure")
     parser.add_argument("--quick", action="store_true", help="8 scenarios of 1 s, 1 rep")
+    parser.add_argument("--laws", default="ppc,lqr_i", help="laws of the compiled-limit part")
+    parser.add_argument("--rounds", type=int, default=2, help="compiled-limit rounds per law")
     args = parser.parse_args()
     if args.quick:
         args.scenarios, args.duration, args.reps = 8, 1.0, 1
@@ -128,6 +174,19 @@ def main() -> None:
     )
     verdict = "PASS" if sweep_s * 1e6 <= TARGET_US else "MISS"
     print(f"target ≤ {TARGET_US:g} µs per scenario-sample: {verdict} ({sweep_s * 1e6:.2f} µs)")
+    for law in args.laws.split(","):
+        print(
+            f"compiled limit, {law}, {args.scenarios} scenarios × {args.duration:g} s (whole processes):"
+        )
+        ratios = []
+        for _ in range(args.rounds):
+            bare_s, kernel_s, heli_s = compiled_limit(law, args.scenarios, args.duration)
+            ratios.append(heli_s / bare_s)
+            print(
+                f"  bare prange loop {bare_s * 1e6:6.2f} µs (its kernel {kernel_s * 1e6:5.2f})"
+                f"   heli sweep {heli_s * 1e6:6.2f} µs   ratio {heli_s / bare_s:5.2f} ×"
+            )
+        print(f"  ratio median {statistics.median(ratios):.2f} × (target ≤ 1.3 ×)")
 
 
 if __name__ == "__main__":

@@ -318,7 +318,7 @@ def test_variant_option_and_its_aliases(tmp_path, cli_env):
     [
         (["--variant", "classic_ppc", "--ppc"], "--ppc contradicts --variant classic_ppc"),
         (["--no-ppc", "--variant", "ppc"], "--no-ppc contradicts --variant ppc"),
-        (["--variant", "semi"], "'--variant'"),
+        (["--variant", "semi"], "no law named 'semi'"),
         (["--set", "run.global_ppc=false"], "unknown key 'run.global_ppc'"),
         (["--set", "controller.u_max=[30,30]"], "controller.u_max on pitch is 30 V, above"),
         (

@@ -388,7 +388,7 @@ def test_an_infeasible_variant_is_shown_and_the_others_go_on(tmp_path, cli_env):
     [
         (
             ["--variants", "ppc,semi"],
-            "--variants: unknown variant 'semi'; use some of: ppc, no_ppc",
+            "--variants: no law named 'semi'; the laws here are: ppc, no_ppc",
         ),
         (["--variants", "ppc,ppc"], "--variants names a variant twice"),
         (["--variants", "ppc,no_ppc", "--labels", "a,b,c"], "--labels needs 2 labels"),

@@ -42,9 +42,11 @@ def _defaults(function) -> dict:
 def test_controller_defaults_are_controller_params():
     built = config.Config().controller_params()
     assert _fields(built) == _fields(ControllerParams())
-    # every field of ControllerParams is a key of [controller], except the two from [run]
+    # every field of ControllerParams is a key of [controller], except the two from [run] and
+    # a plug-in's law and parameters, which [controller.law] stands for
     keys = set(config.ControllerConfig.model_fields)
-    assert keys == set(_fields(ControllerParams())) - {"variant", "rbf_seed"}
+    own = {"variant", "rbf_seed", "plugin", "plugin_params"}
+    assert keys == set(_fields(ControllerParams())) - own | {"law"}
     assert set(config.ClassicConfig.model_fields) == set(_fields(ClassicFunnel()))
     assert config.ClassicConfig().build() == ClassicFunnel()
     for variant in Variant:

@@ -34,13 +34,15 @@ def test_public_api_is_documented():
 
 
 def test_the_readmes_config_examples_are_valid_configs(tmp_path):
-    """Every ```toml block of the README loads as a config file (what a reader copies works)."""
+    """Every ```toml block of the README loads as a config file (what a reader copies works),
+    but the tutorial's package file (`heli-smc/pyproject.toml`, which test_plugins installs)."""
     import re
     from pathlib import Path
 
     from heli_service import config
 
     readme = (Path(__file__).parent.parent / "README.md").read_text()
+    readme = re.sub(r"`[\w-]+/pyproject.toml`:\n\n```toml\n.*?```", "", readme, flags=re.S)
     blocks = re.findall(r"```toml\n(.*?)```", readme, flags=re.S)
     assert len(blocks) >= 2
     for i, block in enumerate(blocks):

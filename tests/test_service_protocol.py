@@ -213,12 +213,15 @@ def test_parse_body_is_strict_and_never_lets_a_parser_error_through():
     assert parse_body(b'{"duration_s": 2, "x0": [0, 0, 1, 2]}', StartRequest).x0 == (0, 0, 1, 2)
 
 
-def test_a_start_names_any_of_the_three_variants():
-    for variant in ("ppc", "no_ppc", "classic_ppc"):
+def test_a_start_names_a_law():
+    """Any built-in law, or a name a plug-in may have (the service then refuses one its
+    ``[service] laws`` does not allow: test_service); nothing else."""
+    for variant in ("ppc", "no_ppc", "classic_ppc", "lqr_i", "pid", "smc"):
         body = json.dumps({"variant": variant}).encode()
         assert parse_body(body, StartRequest).variant == variant
-    with pytest.raises(RequestError, match="'variant'"):
-        parse_body(b'{"variant": "global_ppc"}', StartRequest)
+    for bad in ('"Global-PPC"', '"os:system"', "3", '""'):
+        with pytest.raises(RequestError, match="'variant'"):
+            parse_body(b'{"variant": %s}' % bad.encode(), StartRequest)
 
 
 def test_unset_keys_are_type_checked_as_the_values_they_take():
