@@ -115,10 +115,9 @@ def compiled_limit(law: str, scenarios: int, duration_s: float) -> tuple[float, 
         for item in GRID:
             argv += ["--vary", item]
         wall_sweep, printed = _timed(argv)
-    swept = json.loads(printed)
-    swept_samples = sum(int(v.get("scenario_samples", 0)) for v in [swept]) or samples
-    if swept_samples != samples:
-        print(f"  note: heli sweep ran {swept_samples} scenario-samples, the bare loop {samples}")
+    swept = json.loads(printed)["variants"][law]["samples"]
+    if swept != samples:  # the same scenarios: they must run the same samples
+        print(f"  note: heli sweep ran {swept} scenario-samples, the bare loop {samples}")
     return wall_bare / samples, figures["kernel_s"] / samples, wall_sweep / samples
 
 
