@@ -142,8 +142,8 @@ class LimitsConfig(_Section):
     """Voltage limits enforced by the driver [V]: ``[min, max]`` per axis. An axis left out
     takes the plant kind's own limit (:meth:`PlantConfig.voltage_limits`)."""
 
-    pitch_v: tuple[Finite, Finite] | None = None
-    yaw_v: tuple[Finite, Finite] | None = None
+    pitch_v: tuple[Finite, Finite] | None = None  #: [min, max] of the pitch motor [V]
+    yaw_v: tuple[Finite, Finite] | None = None  #: [min, max] of the yaw motor [V]
 
     @model_validator(mode="after")
     def _ordered(self) -> LimitsConfig:
@@ -168,8 +168,8 @@ _CAL = EncoderCalibration()
 class CalibrationConfig(_Section):
     """Encoder calibration of the rig (hardware plants)."""
 
-    pitch_counts_per_rev: Annotated[int, Field(ge=1)] = PITCH_COUNTS_PER_REV
-    yaw_counts_per_rev: Annotated[int, Field(ge=1)] = YAW_COUNTS_PER_REV
+    pitch_counts_per_rev: Annotated[int, Field(ge=1)] = PITCH_COUNTS_PER_REV  #: encoder counts
+    yaw_counts_per_rev: Annotated[int, Field(ge=1)] = YAW_COUNTS_PER_REV  #: encoder counts
     #: pitch at count 0, the rig's rest angle on its stop [deg]: per rig (`heli rig check`)
     pitch_zero_deg: Finite = PITCH_REST_DEG
     #: −1: Quanser's standard wiring (K_EC_P < 0); `heli rig check` confirms both signs
@@ -235,7 +235,7 @@ class QuanserConfig(_Section):
     #: the card's analog / digital output counts (all get a watchdog expiration state);
     #: unset: asked from the card
     analog_output_count: Annotated[int, Field(ge=2)] | None = _CARD.analog_output_count
-    digital_output_count: Annotated[int, Field(ge=0)] | None = _CARD.digital_output_count
+    digital_output_count: Annotated[int, Field(ge=0)] | None = _CARD.digital_output_count  #: same
     #: set_card_specific_options at open; unset: the card type's own (drivers/quanser.py
     #: CARDS: the Q8-USB's as QUARC sets them, the Q2-USB's, none for a QPID-e); "" sets none
     card_options: str | None = _CARD.card_options
@@ -255,7 +255,8 @@ class QuanserConfig(_Section):
 class PlantConfig(_Section):
     """``[plant]``: which plant, its true parameters, limits and driver settings."""
 
-    kind: PlantKind = PlantKind.SIM
+    kind: PlantKind = PlantKind.SIM  #: the simulator, the serial DAQ or a Quanser HIL card
+    #: RK4 steps of the simulated plant per sample period (the voltage held between samples)
     substeps: Annotated[int, Field(ge=1, le=100)] = 1
     params: ModelParams = ModelParams()
     scale: ModelScale = ModelScale()
@@ -421,17 +422,18 @@ _SINE = Sine()  #: the paper's reference, whose defaults the config keeps
 class ReferenceConfig(_Section):
     """``sine`` (the paper's), ``steps`` (smooth moves between set-points) or ``hold``."""
 
-    kind: Literal["sine", "steps", "hold"] = "sine"
-    pitch_amplitude: Finite = _SINE.pitch_amplitude
-    yaw_amplitude: Finite = _SINE.yaw_amplitude
-    frequency_rad_s: NonNegative = _SINE.frequency_rad_s
-    pitch_offset: Finite = 0.0
-    yaw_offset: Finite = 0.0
+    kind: Literal["sine", "steps", "hold"] = "sine"  #: which reference (the keys below say whose)
+    pitch_amplitude: Finite = _SINE.pitch_amplitude  #: sine: [rad] (the paper's π/12)
+    yaw_amplitude: Finite = _SINE.yaw_amplitude  #: sine: [rad] (the paper's π/9)
+    frequency_rad_s: NonNegative = _SINE.frequency_rad_s  #: sine: ω [rad/s]
+    pitch_offset: Finite = 0.0  #: every kind: added to pitch [rad] (hold: the set-point)
+    yaw_offset: Finite = 0.0  #: every kind: added to yaw [rad] (hold: the set-point)
     #: at most MAX_MOVES moves: the loop sums every move passed each sample (~0.25 µs each)
+    #: steps: when each move starts [s]
     times_s: Annotated[list[NonNegative], Field(max_length=MAX_MOVES)] = [1.0]
-    pitch: Annotated[list[Finite], Field(max_length=MAX_MOVES)] = [0.2]
-    yaw: Annotated[list[Finite], Field(max_length=MAX_MOVES)] = [0.3]
-    transition_s: Positive = 1.0
+    pitch: Annotated[list[Finite], Field(max_length=MAX_MOVES)] = [0.2]  #: steps: set-points [rad]
+    yaw: Annotated[list[Finite], Field(max_length=MAX_MOVES)] = [0.3]  #: steps: set-points [rad]
+    transition_s: Positive = 1.0  #: steps: how long each smooth move takes [s]
     #: a change of reference during a run blends from the reference in force into this one
     #: over at least this long [s] (bumpless: value, rate and acceleration continuous); the
     #: loop lengthens it where the blend would ask more than the rig can follow
@@ -469,8 +471,8 @@ class ReferenceConfig(_Section):
 class SafetyConfig(_Section):
     """Limits that trip a safe stop (DESIGN §7); angles in rad."""
 
-    pitch_limit_rad: Positive = RIG_PITCH_LIMIT_RAD
-    yaw_limit_rad: Positive = 2.0 * math.pi
+    pitch_limit_rad: Positive = RIG_PITCH_LIMIT_RAD  #: |pitch| beyond this trips a stop [rad]
+    yaw_limit_rad: Positive = 2.0 * math.pi  #: |yaw| beyond this trips a stop [rad]
     #: late samples allowed within any ``deadline_miss_window_s`` (real time only): the
     #: isolated misses of a shared machine pass (~0.3-2 % of samples on a 2-vCPU VM beside a
     #: busy core), a stall of ~0.1 s or a loop that falls behind for good trips
@@ -496,15 +498,15 @@ LABEL_PATTERN = r"^[A-Za-z0-9_.-]{1,40}$"
 class RecordingConfig(_Section):
     """``[recording]``: where and how often runs are recorded."""
 
-    enabled: bool = True
-    dir: str = "recordings"
+    enabled: bool = True  #: write a recording (``heli run --no-record``: off)
+    dir: str = "recordings"  #: the folder of the recordings
     path: str | None = None  #: explicit file; default is a time-sorted name under ``dir``
     #: a word for the default file name, ``<run id>-<label>.rrd`` (kept in the recorded config)
     label: Annotated[str, Field(pattern=LABEL_PATTERN)] | None = None
     #: rows per send; default: 1/5 s of samples in real time (live viewers); as fast as
     #: possible, whatever was done in each second of wall time
     block_samples: Annotated[int, Field(ge=1, le=100_000)] | None = None
-    flush_interval_s: Positive = 1.0
+    flush_interval_s: Positive = 1.0  #: the recorder writes to disk at least this often [s]
     #: how long the end of a run waits for the recorder to close the file, before it kills
     #: the recorder and keeps what was flushed (a ``.partial``) [s]
     close_timeout_s: Positive = 3.0
@@ -516,17 +518,19 @@ class RecordingConfig(_Section):
 class RunConfig(_Section):
     """``[run]``: duration, rate, seed, variant, initial state, pacing."""
 
-    duration_s: Annotated[float, Field(gt=0, le=86_400, allow_inf_nan=False)] = 20.0
+    duration_s: Annotated[float, Field(gt=0, le=86_400, allow_inf_nan=False)] = 20.0  #: [s]
+    #: the control loop's rate [Hz]: one sample, one law step, one voltage per period
     rate_hz: Annotated[float, Field(ge=1, le=20_000, allow_inf_nan=False)] = 1000.0
-    seed: Annotated[int, Field(ge=0)] = 0
+    seed: Annotated[int, Field(ge=0)] = 0  #: seed of the RBF centres (and the plant's noise)
     #: the law: ppc (global, the seed) | no_ppc | classic_ppc | lqr_i | pid, or an installed
     #: plug-in's name (``heli laws`` lists them all)
     variant: LawName = _SEED.variant
     #: ``module:attribute`` of a plug-in law a local run loaded (``heli run --law``), so
     #: that every process of the run (a sweep's workers) finds it; not a remote start's
     law_from: str | None = None
+    #: the simulated plant's initial state: pitch, yaw [rad], their rates [rad/s]
     x0: tuple[Finite, Finite, Finite, Finite] = (0.2, 0.2, 0.2, 0.2)
-    realtime: bool = False
+    realtime: bool = False  #: pace the loop to the wall clock (always, on hardware)
     #: real time: the loop sleeps to each deadline and busy-waits only this last stretch
     #: [s], which covers the usual wake-up latency (~50-100 µs here). Keep it well under the
     #: period: a loop that spins most of it is a busy process, and two of those on a 2-vCPU
@@ -623,13 +627,21 @@ def plant_limit(cfg: Config, axis: str) -> str:
     return f"[{getattr(limits, f'{axis}_min'):g}, {getattr(limits, f'{axis}_max'):g}] V"
 
 
+def failing_key(err: ValidationError) -> str:
+    """The dotted key (or request field) of the first validation error."""
+    loc = list(err.errors()[0]["loc"])
+    while loc and isinstance(loc[-1], int):  # name the key, not the list element
+        loc.pop()
+    return ".".join(str(part) for part in loc if not str(part).startswith("function-")) or "(top)"
+
+
 def describe(err: ValidationError, noun: str = "key") -> str:
     """The first validation error as one line naming the key (or request field)."""
     first = err.errors()[0]
     loc = list(first["loc"])
-    while loc and isinstance(loc[-1], int):  # name the key, not the list element
+    while loc and isinstance(loc[-1], int):
         loc.pop()
-    key = ".".join(str(part) for part in loc if not str(part).startswith("function-")) or "(top)"
+    key = failing_key(err)
     if first["type"] == "extra_forbidden":
         return f"unknown {noun} '{key}'"
     if first["type"] == "missing" and len(loc) < len(first["loc"]):
@@ -704,4 +716,6 @@ def validate(data: dict[str, Any], source: str = "config") -> Config:
     try:
         return Config.model_validate(data)
     except ValidationError as exc:
-        raise ConfigError(f"{source}: {describe(exc)}") from None
+        error = ConfigError(f"{source}: {describe(exc)}")
+        error.key = failing_key(exc)
+        raise error from None

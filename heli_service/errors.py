@@ -8,6 +8,8 @@ class HeliError(Exception):
 class ConfigError(HeliError):
     """A configuration file, override or option is malformed or out of range."""
 
+    key: str | None = None  #: the config key it is about, when one (dotted)
+
 
 class EndpointUnreachable(ConfigError):
     """Nothing listens at the Zenoh endpoint a client was told to connect to (yet)."""

@@ -50,7 +50,7 @@ def _root(
 
 
 def _register() -> None:
-    from heli_service.cli import devices, laws, rig, run, service, sweep, view
+    from heli_service.cli import config_keys, devices, laws, rig, run, service, sweep, view
 
     for command in (
         run.run,
@@ -69,6 +69,7 @@ def _register() -> None:
     ):
         app.command()(command)
     app.add_typer(rig.rig_app, name="rig")
+    app.add_typer(config_keys.config_app, name="config")
 
 
 _register()

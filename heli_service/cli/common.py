@@ -263,7 +263,15 @@ def experiment_config(
         overrides["plant.kind"] = plant
     if port is not None:
         overrides["plant.serial.port"] = port
-    return config_mod.load(config_file, overrides)
+    try:
+        return config_mod.load(config_file, overrides)
+    except ConfigError as exc:
+        if exc.key is None or not set_:
+            raise
+        from heli_service.cli.config_keys import set_hint
+
+        hint = set_hint(exc.key)
+        raise ConfigError(f"{exc}; {hint}" if hint else str(exc)) from None
 
 
 def confirm_hardware(cfg: config_mod.Config, yes: bool) -> None:
