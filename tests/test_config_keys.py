@@ -72,3 +72,28 @@ def test_a_bad_set_names_the_shape_with_an_example_that_works(tmp_path, cli_env)
         run("--set", "plant.realism.velocity=fast"),
         """e.g. --set 'plant.realism.velocity="true"'""",
     )
+
+
+COMMANDS = [
+    ["run"], ["compare"], ["sweep"], ["report"], ["export"], ["serve"], ["router"], ["rigs"],
+    ["monitor"], ["cmd"], ["emulator"], ["view"], ["laws"], ["rig", "check"],
+    ["config", "show"], ["config", "keys"],
+]  # fmt: skip
+
+
+def test_every_command_s_help_has_examples_and_values_as_a_user_writes_them(tmp_path, cli_env):
+    """Two or three examples each; an option's value reads as one writes it (``--set
+    KEY=VALUE``, ``--duration NUMBER``), never as a Python type (``<list[str]>``)."""
+    for command in COMMANDS:
+        done = heli(*command, "--help", cwd=tmp_path, env=cli_env)
+        assert done.returncode == 0, (command, done.stderr)
+        text = done.stdout
+        examples = text[text.index("Examples:") :].split("\n\n")[0].splitlines()[1:]
+        assert len(examples) >= 2 and all(e.strip().startswith("heli ") for e in examples), (
+            command,
+            examples,
+        )
+        options = [line for line in text.splitlines() if line.lstrip().startswith("--")]
+        assert not [line for line in options if "<" in line.split("  ")[0]], (command, options)
+    run_help = heli("run", "--help", cwd=tmp_path, env=cli_env).stdout
+    assert "--set KEY=VALUE" in run_help and "--duration NUMBER" in run_help

@@ -201,3 +201,25 @@ def _one_run(folder):
     path = folder / "one.rrd"
     run_experiment(config.load(overrides={"run.duration_s": 0.2}), taps=[Recorder(path)])
     return path
+
+
+def test_the_format_is_out_s_suffix_unless_given_and_a_contradiction_is_refused(
+    recorded, tmp_path, cli_env
+):
+    """``--out run.parquet`` alone writes Parquet; ``--format csv --out run.parquet`` is one
+    line and writes nothing; no format and no suffix that names one says how to give it."""
+    path, _ = recorded
+
+    def export(*args: str):
+        return heli("export", str(path), *args, cwd=tmp_path, env=cli_env)
+
+    done = export("--out", str(tmp_path / "run.parquet"))
+    assert done.returncode == 0, done.stderr
+    import pyarrow.parquet as pq
+
+    assert pq.read_table(tmp_path / "run.parquet").num_rows > 0
+    done = export("--out", str(tmp_path / "other.parquet"), "--format", "csv")
+    assert_one_line_error(done, "suffix .parquet but --format is csv", "other.csv")
+    assert not (tmp_path / "other.parquet").exists()
+    assert_one_line_error(export("--out", str(tmp_path / "run.txt")), "give --format")
+    assert_one_line_error(export(), "which format? no --out")

@@ -74,12 +74,59 @@ def _register() -> None:
 
 _register()
 
+#: how a value of each option is written, where its type alone says too little
+METAVARS = {
+    "--set": "KEY=VALUE",
+    "--vary": "KEY=SPEC",
+    "--x0": "θ,φ,θ̇,φ̇",
+    "--variant": "LAW",
+    "--variants": "LAW,LAW,…",
+    "--labels": "LABEL,LABEL,…",
+    "--plant": "sim|serial|quanser",
+    "--port": "DEVICE",
+    "--connect": "ENDPOINT",
+    "--listen": "ENDPOINT",
+    "--scheduler": "tcp://HOST:PORT",
+    "--body": "JSON",
+    "--config": "FILE.toml",
+    "--zenoh-config": "FILE.json5",
+    "--rig": "RIG",
+    "--run": "RUN_ID",
+    "--user": "NAME",
+    "--password": "TEXT",
+}
+#: ... and by its type otherwise (Typer's own reads ``<float range>``, ``<list[str]>``)
+TYPE_METAVARS = {"float": "NUMBER", "int": "N", "path": "PATH", "str": "TEXT"}
+
+
+def readable(command) -> None:
+    """Give every option of ``command`` (and its subcommands) a metavar as a user writes the
+    value: ``--set KEY=VALUE``, ``--duration NUMBER``, not ``<list[str]>``, ``<float>``."""
+    from typer.core import TyperOption
+
+    for sub in getattr(command, "commands", {}).values():
+        readable(sub)
+    for param in command.params:
+        if not isinstance(param, TyperOption) or param.is_flag or param.metavar is not None:
+            continue
+        name = next((o for o in param.opts if o.startswith("--")), "")
+        shown = param.display_type(typer.Context(command)).strip("<>")
+        kind = shown.split()[0].removeprefix("list[").removesuffix("]")
+        if name.endswith("port") and kind == "int":  # a TCP port, not a serial device
+            param.metavar = "PORT"
+        elif name in METAVARS:
+            param.metavar = METAVARS[name]
+        elif kind in TYPE_METAVARS:
+            param.metavar = TYPE_METAVARS[kind]
+
 
 def main() -> None:
     """Console-script entry point: run the app, turn every known error into one line."""
     try:
         args = sys.argv[1:] or ["--help"]  # `heli` alone: the help, and nothing failed
-        code = app(args=args, standalone_mode=False)  # a typer.Exit comes back as its code
+        command = typer.main.get_command(app)
+        readable(command)
+        code = command(args=args, standalone_mode=False)  # a typer.Exit comes back as its code
         sys.exit(code if isinstance(code, int) else 0)
     except typer.Exit as exc:
         sys.exit(exc.exit_code)

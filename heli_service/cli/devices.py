@@ -60,6 +60,12 @@ def emulator(
 
     The plant behind it is ``[plant.params]`` of the config (Quanser defaults), resting at
     −40.5° pitch; the log of applied outputs, watchdog and faults goes to stderr.
+
+    \b
+    Examples:
+      heli emulator                       # prints the pseudo-terminal to give --port
+      heli emulator --latency-ms 2 --drop 0.01   # a slow, lossy link
+      heli run --plant serial --port /dev/pts/3 --yes
     """
     from drivers.emulator import DeviceEmulator, Faults, rehearsal_hand
 

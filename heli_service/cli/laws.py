@@ -85,7 +85,14 @@ def laws(
 ) -> None:
     """The control laws a run can take (--variant NAME), each with its parameters: the
     built-in ones and every plug-in an installed package names (entry points
-    heli_service.laws)."""
+    heli_service.laws).
+
+    \b
+    Examples:
+      heli laws                 # every law and its parameters
+      heli laws lqr_i           # one law's whole doc
+      heli run --variant pid --set controller.pid.kp=[25,60]
+    """
     from rich.markup import escape
     from rich.table import Table
 

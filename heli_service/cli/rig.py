@@ -94,6 +94,11 @@ def check(
     the hold). The result goes
     to <config>.rig-check.json next to the config (rig-check.json without one); quanser runs
     whose rig and config match no passed check say so.
+
+    \b
+    Examples:
+      heli rig check --plant serial --port /dev/pts/3 --yes
+      heli rig check --plant quanser --config rig.toml --yes
     """
     from heli_service.cli.run import recorder_taps
     from heli_service.run.loop import run_experiment

@@ -162,7 +162,14 @@ def run(
     view_port: LiveWebPortOpt = DEFAULT_WEB_PORT,
     view_grpc_port: LiveGrpcPortOpt = DEFAULT_GRPC_PORT,
 ) -> None:
-    """Run one experiment (the paper's scenario in simulation by default) and print its metrics."""
+    """Run one experiment (the paper's scenario in simulation by default) and print its metrics.
+
+    \b
+    Examples:
+      heli run                               # the paper's run, global PPC
+      heli run --variant lqr_i --duration 10 --json
+      heli run --set controller.k1=[20,20] --x0 -0.5,1,0,0
+    """
     extra: dict[str, Any] = law_overrides(variant, ppc, law)
     if no_record:
         extra["recording.enabled"] = False

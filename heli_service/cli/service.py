@@ -93,7 +93,14 @@ def serve(
     config_file: ConfigOpt = None,
     zenoh_cfg: ZenohConfigOpt = None,
 ) -> None:
-    """Run the rig's Zenoh control service until Ctrl-C or SIGTERM."""
+    """Run the rig's Zenoh control service until Ctrl-C or SIGTERM.
+
+    \b
+    Examples:
+      heli serve                             # rig1 on tcp/127.0.0.1:7447
+      heli serve --config rig.toml --listen tcp/0.0.0.0:7447
+      heli serve --connect tcp/lab-router:7447 --rig rigB
+    """
     from heli_service.service.server import Service
 
     base = config_mod.load(config_file)
@@ -179,7 +186,13 @@ def router(
     ] = DEFAULT_ENDPOINT,
     zenoh_cfg: ZenohConfigOpt = None,
 ) -> None:
-    """A Zenoh router: every `heli serve --connect` joins it, clients reach every rig through it."""
+    """A Zenoh router: every `heli serve --connect` joins it, clients reach every rig through it.
+
+    \b
+    Examples:
+      heli router --listen tcp/0.0.0.0:7447
+      heli serve --connect tcp/lab-router:7447 --rig rigA
+    """
     from heli_service.service.telemetry import open_session, zenoh_config
 
     stop = stop_on_signals()
@@ -198,7 +211,13 @@ def rigs(
     password: PasswordOpt = None,
     timeout: Annotated[float, typer.Option(help="How long to collect answers [s].")] = 2.0,
 ) -> None:
-    """List the rigs whose `heli serve` is alive behind an endpoint (a service or a router)."""
+    """List the rigs whose `heli serve` is alive behind an endpoint (a service or a router).
+
+    \b
+    Examples:
+      heli rigs
+      heli rigs --connect tcp/lab-router:7447
+    """
     from heli_service.service.client import CommandError, alive_rigs
 
     found = alive_rigs(endpoint_of(connect, None, zenoh_cfg, user, password), timeout)
@@ -246,6 +265,12 @@ def monitor(
     Waits for a service that is not up yet (or went away). With --json, samples are JSON
     lines on stdout and run-state changes are lines on stderr. --view streams the rig's
     telemetry into the Rerun dashboard of a recording (--web: in a browser), --rrd into a file.
+
+    \b
+    Examples:
+      heli monitor                           # the live table of rig1
+      heli monitor --rrd watch.rrd           # and record what it sees
+      heli monitor --json --count 1000
     """
     from heli_service.cli.monitor_view import LiveView
     from heli_service.service.client import monitor as run_monitor
@@ -412,7 +437,14 @@ def cmd(
         ),
     ] = False,
 ) -> None:
-    """Send an operator command to a running `heli serve` and print its reply."""
+    """Send an operator command to a running `heli serve` and print its reply.
+
+    \b
+    Examples:
+      heli cmd start --variant ppc --duration 30
+      heli cmd status
+      heli cmd estop
+    """
     from heli_service.service.client import command
 
     if op not in OPS:

@@ -106,7 +106,14 @@ def sweep(
     law: LawOpt = None,
     json_out: JsonOpt = False,
 ) -> None:
-    """Run scenarios × variants; write results.parquet, robustness.png, sweep.rrd; summarise."""
+    """Run scenarios × variants; write results.parquet, robustness.png, sweep.rrd; summarise.
+
+    \b
+    Examples:
+      heli sweep --vary x0.pitch=-0.8:0.8:5 --vary x0.yaw=-3:3:5 --out sweeps/x0
+      heli sweep --vary plant.scale.m=0.7:1.3 --random 200 --variants ppc,lqr_i --out sweeps/m
+      heli sweep --out sweeps/m --resume
+    """
     from heli_service.schema import parse_variants
     from heli_service.sweep.report import finish_sweep
     from heli_service.sweep.schedule import SweepDir, local_workers, make_plan

@@ -74,7 +74,13 @@ def view(
         int, typer.Option("--grpc-port", help="Port the recordings are served on (with --web).")
     ] = DEFAULT_GRPC_PORT,
 ) -> None:
-    """Open recordings in the Rerun viewer; with --web, serve them to a browser until Ctrl-C."""
+    """Open recordings in the Rerun viewer; with --web, serve them to a browser until Ctrl-C.
+
+    \b
+    Examples:
+      heli view recordings/*.rrd
+      heli view --web recordings/run.rrd        # in a browser, headless machines too
+    """
     if not web:
         code = open_native(files)
         if code:
@@ -265,7 +271,14 @@ def compare(
     as_json: JsonOpt = False,
 ) -> None:
     """Compare the variants on identical conditions (or recorded runs): one recording, a
-    figure, metrics side by side."""
+    figure, metrics side by side.
+
+    \b
+    Examples:
+      heli compare                           # ppc, no_ppc, classic_ppc on the paper's run
+      heli compare --variants ppc,lqr_i,pid --duration 10
+      heli compare recordings/a.rrd recordings/b.rrd --labels before,after
+    """
     from heli_service.record import compare as cmp
 
     label_list = [x.strip() for x in labels.split(",")] if labels else None
@@ -411,7 +424,13 @@ def report(
     ] = False,
     as_json: JsonOpt = False,
 ) -> None:
-    """Metrics of a recording; of several runs (a comparison, or several files) side by side."""
+    """Metrics of a recording; of several runs (a comparison, or several files) side by side.
+
+    \b
+    Examples:
+      heli report recordings/run.rrd
+      heli report recordings/*.rrd --json
+    """
     from heli_service.record import compare as cmp
 
     runs = cmp.load_recordings(recordings, partial=partial, empty=True)
@@ -461,14 +480,14 @@ def outcome(result: RunSummary | None) -> str:
 def export(
     recording: Annotated[Path, typer.Argument(help="A recording from heli run or heli compare.")],
     format_: Annotated[
-        ExportFormat,
+        ExportFormat | None,
         typer.Option(
             "--format",
-            help="csv, parquet or mat (MATLAB).",
+            help="csv, parquet or mat (MATLAB) (default: --out's suffix).",
             case_sensitive=False,
             show_default=False,
         ),
-    ],
+    ] = None,
     out_path: Annotated[
         Path | None,
         typer.Option("--out", help="Target file (default: next to the recording, new suffix)."),
@@ -482,11 +501,18 @@ def export(
         typer.Option("--partial", help="Also read a recording the run never closed (a .partial)."),
     ] = False,
 ) -> None:
-    """Write a run's samples (every signal by name) as CSV, Parquet or a MATLAB .mat file."""
+    """Write a run's samples (every signal by name) as CSV, Parquet or a MATLAB .mat file.
+
+    \b
+    Examples:
+      heli export recordings/run.rrd --out run.csv
+      heli export recordings/run.rrd --format mat --out run.mat
+    """
     from heli_service.record import compare as cmp
-    from heli_service.record.export import default_path, export_run
+    from heli_service.record.export import default_path, export_format, export_run
     from heli_service.record.readback import pick_run
 
+    format_ = export_format(format_, out_path)
     runs = cmp.load_recordings([recording], partial=partial, empty=True)
     run = pick_run(runs, run_label, recording)
     target = out_path or default_path(recording, format_)

@@ -25,7 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from heli_service.errors import RecordingError
+from heli_service.errors import ConfigError, RecordingError
 from heli_service.run.result import json_safe
 from heli_service.schema import NAMES
 
@@ -42,6 +42,27 @@ class ExportFormat(StrEnum):
     CSV = "csv"
     PARQUET = "parquet"
     MAT = "mat"
+
+
+def export_format(given: ExportFormat | None, out: Path | None) -> ExportFormat:
+    """The format ``--format`` gives, else the one ``--out``'s suffix names; a ConfigError
+    when they contradict each other or neither says."""
+    suffix = out.suffix.lower().lstrip(".") if out is not None else ""
+    named = ExportFormat(suffix) if suffix in set(ExportFormat) else None
+    if given is not None:
+        if out is not None and suffix and named is not given:
+            raise ConfigError(
+                f"--out {out} has the suffix .{suffix} but --format is {given.value}; make"
+                f" them agree (e.g. --out {out.with_suffix('.' + given.value)})"
+            )
+        return given
+    if named is None:
+        shown = f"--out {out} has no suffix it names" if out is not None else "no --out"
+        raise ConfigError(
+            f"which format? {shown}: give --format csv|parquet|mat, or an --out ending in"
+            " .csv, .parquet or .mat"
+        )
+    return named
 
 
 def default_path(recording: Path, fmt: ExportFormat) -> Path:
