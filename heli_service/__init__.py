@@ -9,6 +9,10 @@ In a notebook, :func:`load` reads a recording back::
     run.events  # run started/stopped, funnel, saturation, …: kind, step, time_s, data
     run.config  # the validated config the run was made with (run.config.run.rate_hz)
     run.metrics  # {"pitch": {...}, "yaw": {...}}, recomputed from the samples
+    run.result  # how it ended: status, reason, outcome, metrics (typed: RunSummary)
+    run.to_dataframe()  # the signals as a pandas DataFrame (pip install 'heli-service[pandas]')
+    table = heli_service.load_many("recordings/")  # a folder, or a list of paths
+    table.to_dataframe()  # one row per run: id, law, plant, status, outcome, metrics
 
 Importing the package stays cheap: Rerun's reader loads on the first :func:`load`.
 """
@@ -20,7 +24,9 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
-    from heli_service.record.readback import RecordedRun
+    from collections.abc import Iterable
+
+    from heli_service.record.readback import RecordedRun, RunTable
 
 try:
     __version__ = version("heli-service")
@@ -41,3 +47,21 @@ def load(path: str | Path, run: str | None = None) -> RecordedRun:
     from heli_service.record.readback import pick_run, read_runs
 
     return pick_run(read_runs(path), run, path)
+
+
+def load_many(paths: str | Path | Iterable[str | Path]) -> RunTable:
+    """Many runs as one table (:class:`~heli_service.record.readback.RunTable`: a row per run,
+    each comparison's runs each a row): ``paths`` a folder (its ``*.rrd``, newest name last)
+    or recordings. Each file is read whole (seconds for hundreds of 20 s runs); a file that
+    is not a heli recording raises :class:`~heli_service.errors.RecordingError` naming it."""
+    from heli_service.errors import RecordingError
+    from heli_service.record.readback import RunTable, read_runs, run_row
+
+    if isinstance(paths, str | Path):
+        folder = Path(paths)
+        if not folder.is_dir():
+            raise RecordingError(f"{folder} is not a folder; give a folder or a list of paths")
+        files = sorted(folder.glob("*.rrd"))
+    else:
+        files = [Path(p) for p in paths]
+    return RunTable([run_row(run) for path in files for run in read_runs(path)])

@@ -22,6 +22,7 @@ __all__ = [  # Variant is the control law's (core), named here with the rest of 
     "DEFAULT_REALTIME_PRIORITY",
     "NAMES",
     "SIGNALS",
+    "UNITS",
     "WIDTH",
     "EventKind",
     "PlantKind",
@@ -71,12 +72,30 @@ SIGNALS: tuple[tuple[str, str], ...] = (
     ("xi_hat_yaw", ""),
     ("psi_pitch", "Ψ (classic_ppc: e/ρ), |Ψ| < 1 inside the funnel"),
     ("psi_yaw", ""),
-    ("period_s", "s, wall time since the previous sample"),
+    ("period_s", "s, wall time since the previous sample (offline: the loop's period Ts)"),
     ("compute_s", "s, read to write"),
     ("lateness_s", "s, start of the sample after its deadline (real time only)"),
 )
 
 NAMES: tuple[str, ...] = tuple(name for name, _ in SIGNALS)
+
+
+def _units() -> dict[str, str]:
+    """Each signal's unit, as its description states it first (a yaw twin with no words of
+    its own takes its pitch twin's); ``1``: dimensionless, or a count."""
+    import re
+
+    leading = re.compile(r"^(s|rad|rad/s|rad·s|V)(?=[,\s]|$)")
+    units: dict[str, str] = {}
+    for name, text in SIGNALS:
+        found = leading.match(text)
+        twin = units.get(name.replace("_yaw", "_pitch"), "1")
+        units[name] = found.group(1) if found else (twin if text == "" else "1")
+    return units
+
+
+#: each signal's unit (s, rad, rad/s, rad·s, V; 1: dimensionless), what exports label it with
+UNITS: dict[str, str] = _units()
 COLUMN: dict[str, int] = {name: i for i, name in enumerate(NAMES)}
 WIDTH = len(NAMES)
 

@@ -14,7 +14,7 @@ from rerun.chunk import RrdReader
 
 import heli_service
 from heli_service.record.readback import read_run
-from heli_service.schema import NAMES, EventKind
+from heli_service.schema import NAMES, UNITS, EventKind
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,12 @@ def test_csv_reads_back_equal_to_the_recording(recorded, cli_env):
     with path.with_suffix(".csv").open(newline="") as file:
         rows = list(csv.reader(file))
     assert tuple(rows[0]) == NAMES
-    table = np.array([[float(cell) for cell in row] for row in rows[1:]])
+    units = dict(zip(rows[0], rows[1], strict=True))  # the second header line
+    assert (units["pitch"], units["yaw_rate"], units["u_pitch"], units["time_s"]) == (
+        "rad", "rad/s", "V", "s",
+    )  # fmt: skip
+    assert (units["integral_yaw"], units["psi_pitch"], units["step"]) == ("rad·s", "1", "1")
+    table = np.array([[float(cell) for cell in row] for row in rows[2:]])
     assert table.shape == samples.shape == (1000, len(NAMES))
     np.testing.assert_array_equal(table, samples)  # repr round-trips every float exactly
     assert np.isinf(table[0, NAMES.index("bound_yaw")])  # the funnel starts at ∞
@@ -59,6 +64,8 @@ def test_parquet_reads_back_equal_with_events_and_config(recorded, cli_env):
     assert tuple(table.column_names) == NAMES
     for name in NAMES:
         np.testing.assert_array_equal(table.column(name).to_numpy(), run.column(name), name)
+        assert table.schema.field(name).metadata[b"unit"].decode() == UNITS[name]
+    assert table.schema.field("bound_yaw").metadata == {b"unit": b"rad"}
     meta = table.schema.metadata
     assert json.loads(meta[b"heli.config"]) == json.loads(run.properties["config_json"])
     events = json.loads(meta[b"heli.events"])
@@ -77,6 +84,8 @@ def test_mat_reads_back_equal_with_events_and_config(recorded, cli_env):
         assert mat[name].shape == (len(run.samples), 1), name
         np.testing.assert_array_equal(mat[name].ravel(), run.column(name), name)
     assert json.loads(str(mat["config_json"][0])) == json.loads(run.properties["config_json"])
+    units = mat["units"][0, 0]
+    assert {name: str(units[name][0]) for name in NAMES} == UNITS
     events = mat["events"][0, 0]
     kinds = [str(cell[0]) for cell in events["kind"].ravel()]
     assert kinds == [str(e.kind) for e in run.events]
@@ -223,3 +232,36 @@ def test_the_format_is_out_s_suffix_unless_given_and_a_contradiction_is_refused(
     assert not (tmp_path / "other.parquet").exists()
     assert_one_line_error(export("--out", str(tmp_path / "run.txt")), "give --format")
     assert_one_line_error(export(), "which format? no --out")
+
+
+def test_a_notebook_loads_a_run_as_a_dataframe_and_many_runs_as_one_table(recorded, tmp_path):
+    """``load(path).to_dataframe()``: the samples by name, units in ``attrs``; ``load_many``
+    of a folder: a row per run with its typed end and its recorded metrics (issue 27.3)."""
+    import shutil
+
+    import heli_service
+    from heli_service.errors import RecordingError
+
+    path, said = recorded
+    run = heli_service.load(path)
+    frame = run.to_dataframe()
+    assert list(frame.columns) == list(NAMES) and len(frame) == len(run.samples)
+    np.testing.assert_array_equal(frame["e_pitch"].to_numpy(), run.column("e_pitch"))
+    assert frame.attrs["units"]["pitch_rate"] == "rad/s"
+    shutil.copy(path, tmp_path / "a.rrd")
+    done = heli(
+        "run", "--variant", "lqr_i", "--duration", "0.5", "--record", "b.rrd",
+        cwd=tmp_path, env=dict(__import__("os").environ),
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    table = heli_service.load_many(tmp_path)
+    assert [row["variant"] for row in table] == ["ppc", "lqr_i"]
+    first = table.rows[0]
+    assert first["status"] == "completed" and first["reason"] is None
+    assert first["samples"] == 1000 and first["duration_s"] == 1.0
+    assert first["pitch.max_abs_e"] == said["metrics"]["pitch"]["max_abs_e"]
+    assert "pitch.time_in_bound" not in table.rows[1]  # lqr_i: no funnel metrics
+    frame = table.to_dataframe()
+    assert list(frame["variant"]) == ["ppc", "lqr_i"] and frame["samples"].tolist() == [1000, 500]
+    with pytest.raises(RecordingError, match="is not a folder"):
+        heli_service.load_many(str(tmp_path / "a.rrd"))

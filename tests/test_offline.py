@@ -15,6 +15,7 @@ from conftest import MISMATCH_TOML
 from heli_service import config
 from heli_service.run import offline
 from heli_service.run.loop import run_experiment, simulate
+from heli_service.run.plant import open_plant
 from heli_service.schema import COLUMN, WIDTH
 
 TIMING = {COLUMN["period_s"], COLUMN["compute_s"], COLUMN["lateness_s"]}
@@ -122,3 +123,19 @@ def test_a_tap_with_per_sample_rows_keeps_the_per_sample_loop():
     tap = SampleTap()
     run_experiment(config.load(overrides={"run.duration_s": 0.2}), taps=[tap])
     assert tap.rows == 200
+
+
+@pytest.mark.parametrize("kernel", [True, False])
+def test_an_offline_run_s_period_is_the_loop_s_and_its_compute_time_its_own(kernel):
+    """Offline there is no wall clock between samples: ``period_s`` is the loop's Ts (what a
+    reader divides by), ``compute_s`` what a sample cost (issue 27.3); in the kernel's blocks
+    and in the per-sample loop (a filtered velocity sends a run there) alike."""
+    overrides = {"run.duration_s": 0.5, "run.rate_hz": 500.0}
+    if not kernel:
+        overrides["plant.realism.velocity"] = "filtered"
+    cfg = config.load(overrides=overrides)
+    assert offline.runs_in_kernel(cfg, open_plant(cfg), False) is kernel
+    result = simulate(cfg)
+    assert np.all(result.samples[:, COLUMN["period_s"]] == 1.0 / 500.0)
+    compute = result.samples[:, COLUMN["compute_s"]]
+    assert np.all(compute > 0) and np.all(compute < 1e-3)

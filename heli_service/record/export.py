@@ -2,13 +2,17 @@
 
 Every format holds every signal of :data:`heli_service.schema.SIGNALS`, under its own
 name and in its order, exactly as :func:`heli_service.record.readback.read_run` gives it back
-(a bound of ``inf`` is ∞: a funnel start). CSV is the signals only, one row per sample, each
-float written as its ``repr`` (which reads back to the same float). Parquet also carries the
-events, the config and the recording properties as JSON text in the file's metadata
-(``heli.events``, ``heli.config``, ``heli.properties``, ``heli.result``). A .mat file has one
-column vector per signal, ``events`` as a struct of columns (``step``, ``time_s``, ``kind``,
-``message``, ``data_json``), and ``config_json`` / ``properties_json`` / ``result_json`` as
-strings (MATLAB: ``jsondecode(config_json)``).
+(a bound of ``inf`` is ∞: a funnel start), and each signal's unit
+(:data:`~heli_service.schema.UNITS`: s, rad, rad/s, rad·s, V; 1 dimensionless). CSV: a header
+of the names, a second header line of the units (MATLAB: ``readtable(f, 'VariableUnitsLine',
+2)``; pandas: ``read_csv(f, header=[0, 1])``), then one row per sample, each float written as
+its ``repr`` (which reads back to the same float). Parquet: each field's unit in its metadata
+(``unit``), and the events, the config and the recording properties as JSON text in the file's
+metadata (``heli.events``, ``heli.config``, ``heli.properties``, ``heli.result``). A .mat file:
+one column vector per signal, ``units`` a struct of the same names (``units.pitch`` is
+``'rad'``), ``events`` a struct of columns (``step``, ``time_s``, ``kind``, ``message``,
+``data_json``), and ``config_json`` / ``properties_json`` / ``result_json`` as strings
+(MATLAB: ``jsondecode(config_json)``).
 
 pyarrow comes with rerun-sdk; scipy is a dependency. Both are imported only when a file of
 their format is written.
@@ -27,7 +31,7 @@ import numpy as np
 
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.run.result import json_safe
-from heli_service.schema import NAMES
+from heli_service.schema import NAMES, UNITS
 
 if TYPE_CHECKING:  # readback loads rerun (~0.35 s): not for `heli --help`
     from heli_service.record.readback import RecordedRun
@@ -120,21 +124,31 @@ def export_run(run: RecordedRun, fmt: ExportFormat, path: Path, force: bool = Fa
 
 
 def write_csv(run: RecordedRun, path: Path) -> None:
-    """A header of the signal names, then one row per sample (floats as ``repr``)."""
+    """A header of the signal names, a line of their units, then one row per sample (floats as
+    ``repr``)."""
     columns = signals_of(run)
     rows = zip(*(column.tolist() for column in columns.values()), strict=True)
     with path.open("w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(columns)
+        writer.writerow(UNITS[name] for name in columns)
         writer.writerows([repr(v) for v in row] for row in rows)
 
 
 def write_parquet(run: RecordedRun, path: Path) -> None:
-    """One column per signal; events, config and properties in the file's metadata."""
+    """One column per signal, its unit in the field's metadata; events, config and properties
+    in the file's metadata."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    table = pa.table(signals_of(run))
+    columns = signals_of(run)
+    schema = pa.schema(
+        [
+            pa.field(name, pa.array(values[:0]).type, metadata={"unit": UNITS[name]})
+            for name, values in columns.items()
+        ]
+    )
+    table = pa.table(columns, schema=schema)
     texts = (
         events_json(run),
         run.config.model_dump_json(),
@@ -163,6 +177,7 @@ def write_mat(run: RecordedRun, path: Path) -> None:
     }
     variables = {
         **signals_of(run),
+        "units": {name: UNITS[name] for name in NAMES},
         "events": events,
         "config_json": run.config.model_dump_json(),
         "properties_json": json.dumps(json_safe(run.properties)),

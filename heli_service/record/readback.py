@@ -80,8 +80,70 @@ class RecordedRun:
     @property
     def signals(self) -> dict[str, np.ndarray]:
         """Every signal by name, in the schema's order (views of :attr:`samples`; units in
-        :data:`heli_service.schema.SIGNALS`)."""
+        :data:`heli_service.schema.UNITS`)."""
         return {name: self.samples[:, index] for name, index in COLUMN.items()}
+
+    def to_dataframe(self):
+        """The signals as a pandas DataFrame, one row per sample, one column per signal; the
+        units in ``frame.attrs["units"]`` (pandas is the optional extra ``heli-service[pandas]``)."""
+        from heli_service.schema import UNITS
+
+        frame = _pandas().DataFrame(self.signals)
+        frame.attrs["units"] = dict(UNITS)
+        frame.attrs["run_id"] = str(self.properties.get("run_id", ""))
+        return frame
+
+
+def _pandas():
+    try:
+        import pandas
+    except ImportError:
+        raise ConfigError(
+            "to_dataframe needs pandas: pip install 'heli-service[pandas]' (or pandas)"
+        ) from None
+    return pandas
+
+
+@dataclass(frozen=True)
+class RunTable:
+    """Many runs' identity, end and metrics, one row each (:func:`heli_service.load_many`):
+    ``path``, ``label``, ``run_id``, ``variant``, ``plant``, ``status``, ``reason``,
+    ``outcome``, ``samples``, ``duration_s`` and ``<axis>.<metric>`` (units:
+    :data:`~heli_service.core.metrics.METRIC_UNITS`)."""
+
+    rows: list[dict[str, Any]]
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __iter__(self):
+        return iter(self.rows)
+
+    def to_dataframe(self):
+        """The table as a pandas DataFrame (pandas: the optional extra)."""
+        return _pandas().DataFrame(self.rows)
+
+
+def run_row(run: RecordedRun) -> dict[str, Any]:
+    """One run's row of a :class:`RunTable`: its recorded end, its metrics (recorded, else
+    computed from the samples)."""
+    result = run.result
+    metrics = result.metrics if result is not None and result.metrics else run.metrics
+    row: dict[str, Any] = {
+        "path": str(run.path) if run.path else None,
+        "label": run.label,
+        "run_id": str(run.properties.get("run_id", "")),
+        "variant": str(run.config.run.variant),
+        "plant": str(run.properties.get("plant", run.config.plant.kind)),
+        "status": None if result is None or result.status is None else str(result.status),
+        "reason": None if result is None else (result.reason or None),
+        "outcome": str(run.outcome),
+        "samples": len(run.samples),
+        "duration_s": len(run.samples) / run.config.run.rate_hz,
+    }
+    for axis, values in metrics.items():
+        row.update({f"{axis}.{name}": float(value) for name, value in values.items()})
+    return row
 
 
 def _first(value: Any) -> Any:

@@ -397,7 +397,10 @@ class _Run:
                 u = driver.write(out.u_pitch, out.u_yaw)
             end = perf()
             limit = full_limit if fraction == 1.0 else soft_start.upper(fraction)
-            row = sample_row(k, t, m, ref, out, u, limit, start - prev_start, end - start, lateness)
+            # offline the sample period is the loop's Ts (wall time between samples is only the
+            # previous one's compute, which compute_s holds)
+            since = start - prev_start if realtime else period
+            row = sample_row(k, t, m, ref, out, u, limit, since, end - start, lateness)
             rows[k] = row
             for publish in sample_taps:
                 publish(row)
@@ -464,7 +467,7 @@ class _Run:
         self._check_feasible(controller, m.pitch, m.yaw, reference.at(0.0))
         loop = offline.KernelLoop(cfg, driver, reference.encoded())  # compiles, once
         block = block_samples(cfg) or offline.BLOCK_SAMPLES
-        timing = [COLUMN["period_s"], COLUMN["compute_s"]]
+        period_col, compute_col = COLUMN["period_s"], COLUMN["compute_s"]
         watch = self.saturation
         progress_every = max(1, min(500, total // 100 or 1))
         perf = time.perf_counter
@@ -485,7 +488,8 @@ class _Run:
             view = rows[k : min(k + block, total)]
             started = perf()
             done, funnel, status = loop.block(k, view)
-            view[:done, timing] = (perf() - started) / max(done, 1)
+            view[:done, compute_col] = (perf() - started) / max(done, 1)  # the block's mean
+            view[:done, period_col] = pacer.period_s  # offline: the loop's period, not a wall time
             view[:done, COLUMN["lateness_s"]] = 0.0
             offline.replay_events(
                 view[:done],
