@@ -50,7 +50,17 @@ def _root(
 
 
 def _register() -> None:
-    from heli_service.cli import config_keys, devices, laws, rig, run, service, sweep, view
+    from heli_service.cli import (
+        catalog,
+        config_keys,
+        devices,
+        laws,
+        rig,
+        run,
+        service,
+        sweep,
+        view,
+    )
 
     for command in (
         run.run,
@@ -58,6 +68,11 @@ def _register() -> None:
         sweep.sweep,
         view.report,
         view.export,
+        catalog.ls,
+        catalog.tag,
+        catalog.note,
+        catalog.rm,
+        catalog.prune,
         service.serve,
         service.router,
         service.rigs,

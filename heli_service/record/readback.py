@@ -150,8 +150,14 @@ def _first(value: Any) -> Any:
     return value[0] if isinstance(value, list) and len(value) == 1 else value
 
 
-def _open(path: Path):
+def _open(path: Path, only: str | None = None):
+    """Every chunk of the recording ``path`` (``only``: those of entities matching that
+    path pattern); a torn last message is cut off, a damaged file one RecordingError."""
     from rerun.chunk import RrdReader
+
+    def chunks(file: str) -> list:
+        stream = RrdReader(file).stream()
+        return list(stream.filter(content=only) if only else stream)
 
     if not path.exists():
         raise RecordingError(f"{path} does not exist")
@@ -166,18 +172,20 @@ def _open(path: Path):
                     cut = Path(folder) / path.name
                     with path.open("rb") as src:
                         cut.write_bytes(src.read(whole))
-                    return list(RrdReader(str(cut)).stream())
-            return list(RrdReader(str(path)).stream())
+                    return chunks(str(cut))
+            return chunks(str(path))
     except Exception as exc:  # the reader signals bad files with several exception types
         raise RecordingError(
             f"{path} cannot be read as a Rerun recording (truncated, damaged or not an .rrd: {exc})"
         ) from None
 
 
-def read_runs(path: Path | str) -> list[RecordedRun]:
-    """Every run in ``path``: the one run of a plain recording, or each run of a comparison."""
+def read_runs(path: Path | str, properties_only: bool = False) -> list[RecordedRun]:
+    """Every run in ``path``: the one run of a plain recording, or each run of a comparison.
+    ``properties_only``: their identity, config and recorded end, without their samples and
+    events (a catalog's read: the file's properties, not its rows)."""
     path = Path(path)
-    chunks = _open(path)
+    chunks = _open(path, "/__properties/**" if properties_only else None)
     head, tail = property_path(RUNS_ROOT, ""), f".{HELI_PROPERTIES}"
     labels = sorted(
         {
@@ -259,7 +267,7 @@ def run_from_chunks(path: Path, chunks: list, prefix: str = "") -> RecordedRun:
     events.sort(key=lambda event: (event.step, event.time_s))
     return RecordedRun(
         label=prefix.rsplit("/", 1)[-1] if prefix else str(props.get("variant", path.stem)),
-        samples=_assemble(per_entity),
+        samples=_assemble(per_entity) if per_entity else np.empty((0, WIDTH)),
         events=events,
         properties=props,
         result=_result(path, found[RESULT_PROPERTIES], str(props.get("run_id", ""))),
