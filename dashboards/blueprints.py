@@ -22,8 +22,10 @@ from rerun.blueprint.api import VisualizerLike
 from heli_service.core.model import SEED_U_MAX_V
 from heli_service.record.contract import (
     ENTITY_TABLE,
+    ERROR_WINDOW_S,
     EVENTS_ENTITY,
     EVENTS_PANEL,
+    FIGURE_PANELS,
     LIVE_ENTITY,
     LIVE_SLICES,
     LIVE_WINDOW_S,
@@ -52,40 +54,69 @@ def _axis(
     return rrb.ScalarAxis(range=chosen) if chosen else None
 
 
-def _funnel_colors(
-    labels: Sequence[str], funnels: Sequence[str], entity: Entity
+def _run_colors(
+    labels: Sequence[str], having: Sequence[str], funnels: Sequence[str], entity: Entity
 ) -> dict[rr.datatypes.EntityPathLike, VisualizerLike]:
-    """Each run's funnel (the runs ``funnels`` of ``labels``) in that run's colour (the
-    recording names every bound in one grey): the error and its ±I in the run's colour of
-    the axis, the bound thinner."""
+    """Every run of ``having`` (of ``labels``) in its own colour on this panel: its series in
+    the run's colours (:func:`~heli_service.record.contract.run_colors`), and where it has a
+    funnel (``funnels``), the error and its ±I in the run's colour of the axis, the bound
+    thinner (the recording draws every bound in one grey)."""
     overrides: dict[rr.datatypes.EntityPathLike, VisualizerLike] = {}
     for index, label in enumerate(labels):
-        if label not in funnels:
+        if label not in having:
             continue
-        color = run_colors(entity, index)[0]
-        overrides[entity_path(run_root(label), entity.path)] = rr.SeriesLines(
-            colors=np.full(len(entity.series), color, dtype=np.uint32),
-            widths=[ERROR_WIDTH] + [BOUND_WIDTH] * (len(entity.series) - 1),
-        )
+        colors = run_colors(entity, index)
+        path = entity_path(run_root(label), entity.path)
+        if label in funnels:
+            overrides[path] = rr.SeriesLines(
+                colors=np.full(len(entity.series), colors[0], dtype=np.uint32),
+                widths=[ERROR_WIDTH] + [BOUND_WIDTH] * (len(entity.series) - 1),
+            )
+        else:
+            overrides[path] = rr.SeriesLines(colors=np.array(colors, dtype=np.uint32))
     return overrides
 
 
+def _time_range(entity: Entity) -> rrb.VisibleTimeRange | None:
+    """The error panels' first :data:`ERROR_WINDOW_S` seconds (the others: the whole run)."""
+    if not entity.path.startswith("error/"):
+        return None
+    return rrb.VisibleTimeRange(
+        TIME_TIMELINE,
+        start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
+        end=rrb.TimeRangeBoundary.absolute(seconds=ERROR_WINDOW_S),
+    )
+
+
 def _layout(
-    views: list[rrb.TimeSeriesView], events: rrb.TextLogView, live: bool = False
+    views: list[tuple[str, rrb.TimeSeriesView]], events: rrb.TextLogView, live: bool = False
 ) -> rrb.Blueprint:
-    """The panels in a grid over the events; the time panel on the run's own timeline. A live
-    view follows the newest sample (a viewer would otherwise pick ``log_time`` and play a
-    stream from its start, ever further behind)."""
+    """Two tabs of panels over the events: the figure's (a)-(j) (:data:`FIGURE_PANELS`: three
+    rows of two, each ~250 px at 1000 px), then the law's internals; the time panel on the
+    run's own timeline; ``views`` are (entity sub-path, its view). A live view follows the newest sample (a viewer would otherwise pick
+    ``log_time`` and play a stream from its start, ever further behind)."""
     time_panel = (
         rrb.TimePanel(state="collapsed", timeline=TIME_TIMELINE, play_state="following")
         if live
         else rrb.TimePanel(state="collapsed", timeline=TIME_TIMELINE)
     )
+    figure = [view for path, view in views if path in FIGURE_PANELS]
+    rest = [view for path, view in views if path not in FIGURE_PANELS]
+    tabs = rrb.Tabs(
+        rrb.Grid(*figure, grid_columns=2, name="figure (a)-(j)"),
+        rrb.Grid(*rest, grid_columns=2, name="internals"),
+        active_tab=0,
+    )
     return rrb.Blueprint(
-        rrb.Vertical(rrb.Grid(*views, grid_columns=2), events, row_shares=[5, 1]),
+        rrb.Vertical(tabs, events, row_shares=[6, 1]),
         time_panel,
         collapse_panels=True,
     )
+
+
+def _view(entity: Entity, **kwargs) -> tuple[str, rrb.TimeSeriesView]:
+    """``entity``'s panel, with its sub-path (which tab it goes in)."""
+    return entity.path, rrb.TimeSeriesView(**kwargs)
 
 
 def _window(window_s: float) -> rrb.VisibleTimeRange:
@@ -104,10 +135,14 @@ def single_run(
     voltage panels scaled to the plant's largest limit ``volts_v`` [V]: a panel per entity of
     ``entities`` (the run's law's: :func:`~heli_service.record.contract.entities_of`)."""
     views = [
-        rrb.TimeSeriesView(
+        _view(
+            entity,
             name=entity.panel,
             origin=entity_path(prefix, entity.path),
             axis_y=_axis(entity, volts_v),
+            time_ranges=_time_range(entity),
+            # the transient is at the left: the legend in the top right corner
+            plot_legend=rrb.PlotLegend(corner=CORNERS["right_top"]),
         )
         for entity in entities
     ]
@@ -133,7 +168,8 @@ def live_run(
         mine = range(width)[LIVE_SLICES[entity.path]][: len(entity.series)]
         shown = [column in mine for column in range(width)]
         views.append(
-            rrb.TimeSeriesView(
+            _view(
+                entity,
                 name=entity.panel,
                 origin="/",
                 contents=[entity_path("", LIVE_ENTITY)],
@@ -176,7 +212,8 @@ def comparison(
             continue
         funnels = [label for label in having if of_run[label][entity.path].funnel]
         views.append(
-            rrb.TimeSeriesView(
+            _view(
+                entity,
                 name=entity.panel if funnels else of_run[having[0]][entity.path].panel,
                 origin=origin,
                 contents=[entity_path(run_root(label), entity.path) for label in having],
@@ -186,7 +223,8 @@ def comparison(
                     if entity.path in legend_corners
                     else None
                 ),
-                overrides=_funnel_colors(labels, funnels, entity) if funnels else None,
+                time_ranges=_time_range(entity),
+                overrides=_run_colors(labels, having, funnels, entity),
             )
         )
     events = rrb.TextLogView(

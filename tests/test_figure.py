@@ -363,6 +363,42 @@ def test_dashboard_colours_each_funnel_and_chooses_ranges(made):
         assert -lo >= peak and hi >= peak and hi < 2.0 * peak  # the errors choose it
         (corner,) = view.properties["PlotLegend"].corner.as_arrow_array().to_pylist()
         assert corner in (2, 4)  # RightTop, RightBottom: off the transient at the left
-    (v_view,) = [v for name, v in views.items() if name.startswith("(c) control v")]
+    (v_view,) = [v for name, v in views.items() if name.startswith("(g, h) control v")]
     ((lo, hi),) = v_view.properties["ScalarAxis"].range.as_arrow_array().to_pylist()
     assert np.isfinite([lo, hi]).all() and hi <= 72.0 + 1e-9 and lo >= -72.0 - 1e-9
+
+
+def test_the_comparison_dashboard_gives_every_run_its_own_colour_on_every_panel(made):
+    """Issue 27.4: on each panel, each run's measured series (not the shared reference, drawn
+    once per run in its black) in colours no other run has there; ‖Ŵ‖_F included. The first
+    tab holds the figure's panels, lettered as the figure's (a)-(j)."""
+    import rerun.blueprint as rrb
+
+    from dashboards import comparison
+    from heli_service.record.contract import ENTITIES, REFERENCE_COLOR
+
+    labels = ["ppc", "no_ppc", "classic_ppc", "lqr_i", "pid"]
+    blueprint = comparison(labels)
+    views = blueprint_views(blueprint)
+    checked = 0
+    for view in views:
+        if not isinstance(view, rrb.TimeSeriesView):
+            continue
+        per_run = {}
+        for path, override in view.visualizer_overrides.items():
+            label, sub = path.removeprefix("/runs/").split("/", 1)
+            colours = set(override.colors.as_arrow_array().to_pylist()) - {REFERENCE_COLOR}
+            per_run[label] = colours
+            assert sub in ENTITIES
+        assert set(per_run) == set(labels), view.name  # every run, every panel
+        for a in labels:
+            for b in labels:
+                if a < b:
+                    assert not per_run[a] & per_run[b], (view.name, a, b, per_run)
+        checked += 1
+    assert checked >= 13
+    tabs = blueprint.root_container.contents[0]
+    first = [str(v.name) for v in blueprint_views(tabs.contents[0])]
+    assert [name[:8] for name in first] == [
+        "(a) pitc", "(b) yaw ", "(e) pitc", "(f) yaw ", "(g, h) c", "(i, j) a",
+    ]  # fmt: skip

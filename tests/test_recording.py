@@ -179,8 +179,8 @@ def test_a_law_without_a_funnel_gets_no_funnel_panel_live_or_recorded():
     assert "control/integral" not in {e.path for e in seed}
     assert {"ppc/psi", "nn/weight_norm", "control/v_cross"} <= {e.path for e in seed}
     live = blueprint_views(live_run(entities=baseline))
-    (pitch_error,) = [v for v in live if str(v.name).startswith("(b) pitch")]
-    assert str(pitch_error.name) == "(b) pitch error e_θ [rad]"
+    (pitch_error,) = [v for v in live if str(v.name).startswith("(e) pitch")]
+    assert str(pitch_error.name) == "(e) pitch error e_θ [rad], first 2 s"
 
 
 def test_entity_table_covers_every_signal():

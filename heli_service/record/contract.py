@@ -32,6 +32,9 @@ BOUND_COLOR = 0x888888FF
 #: v is shown up to this many times the plant's voltage limit (the dashboards' v panels, the
 #: figure's v panels); U(v), never beyond the limit, up to :data:`U_ZOOM` times it.
 V_ZOOM = 3.0
+#: the error panels show the first this many seconds [s], as the figure's (e)/(f) do: after
+#: the transient, e is ~1e-4 rad and a whole run's ±I would flatten it to a line
+ERROR_WINDOW_S = 2.0
 U_ZOOM = 1.1
 
 
@@ -64,13 +67,18 @@ AXIS_STYLES = (
 )
 
 
+#: the letters of the figure's panels (``heli compare``'s PNG, record/figure.py) that each
+#: axis's tracking and error panels match: (a)/(b) tracking, (e)/(f) e and ±I, first 2 s
+PANEL_LETTERS = {"pitch": ("a", "e"), "yaw": ("b", "f")}
+
+
 def _tracking(axis: str, symbol: str, color: int) -> Entity:
     return Entity(
         f"tracking/{axis}",
         (axis, f"{axis}_ref"),
         (symbol, f"{symbol}_d"),
         (color, REFERENCE_COLOR),
-        f"(a) {axis} {symbol} vs {symbol}_d [rad]",
+        f"({PANEL_LETTERS[axis][0]}) {axis} {symbol} vs {symbol}_d [rad]",
     )
 
 
@@ -80,7 +88,7 @@ def _error(axis: str, symbol: str, color: int) -> Entity:
         (f"e_{axis}", f"bound_{axis}"),
         (f"e_{symbol}", "+I", "−I"),
         (color, BOUND_COLOR, BOUND_COLOR),
-        f"(b) {axis} error e_{symbol}, ±I(ω) [rad]",
+        f"({PANEL_LETTERS[axis][1]}) {axis} error e_{symbol}, ±I(ω) [rad], first {ERROR_WINDOW_S:g} s",
         (-0.3, 0.3),
         funnel=True,
     )
@@ -93,7 +101,7 @@ def _without_funnel(entity: Entity) -> Entity:
         columns=entity.columns[:1],
         series=entity.series[:1],
         colors=entity.colors[:1],
-        panel=entity.panel.split(",")[0] + " [rad]",
+        panel=entity.panel.split(",")[0] + f" [rad], first {ERROR_WINDOW_S:g} s",
         funnel=False,
     )
 
@@ -106,7 +114,7 @@ ENTITY_TABLE: tuple[Entity, ...] = (
         ("v_pitch", "v_yaw"),
         ("v_p", "v_y"),
         (PITCH_COLOR, YAW_COLOR),
-        f"(c) control v [V] (zoomed to ±{V_ZOOM:g}·U_max)",
+        f"(g, h) control v [V] (zoomed to ±{V_ZOOM:g}·U_max)",
         (-V_ZOOM, V_ZOOM),
         volts=True,
     ),
@@ -115,7 +123,7 @@ ENTITY_TABLE: tuple[Entity, ...] = (
         ("v_cross_pitch", "v_cross_yaw"),
         ("v_p from yaw", "v_y from pitch"),
         (PITCH_COLOR, YAW_COLOR),
-        "(c') decoupling share of v [V]: what each axis's v spends on the other's input",
+        "decoupling share of v [V]: what each axis's v spends on the other's input",
         (-V_ZOOM, V_ZOOM),
         volts=True,
     ),
@@ -124,7 +132,7 @@ ENTITY_TABLE: tuple[Entity, ...] = (
         ("u_pitch", "u_yaw"),
         ("U_p", "U_y"),
         (PITCH_COLOR, YAW_COLOR),
-        "(d) applied U(v) [V]",
+        "(i, j) applied U(v) [V]",
         (-U_ZOOM, U_ZOOM),
         volts=True,
     ),
@@ -200,6 +208,12 @@ def panel_range(entity: Entity, volts_v: float = SEED_U_MAX_V) -> tuple[float, f
     lo, hi = entity.y_range
     return lo * volts_v, hi * volts_v
 
+
+#: The panels of the dashboards' first tab, the figure's (a)-(j): tracking, errors, v, U; the
+#: other entities are on the second
+FIGURE_PANELS = (
+    "tracking/pitch", "tracking/yaw", "error/pitch", "error/yaw", "control/v", "control/u",
+)  # fmt: skip
 
 #: Sub-path → entity, in panel order.
 ENTITIES: Mapping[str, Entity] = {entity.path: entity for entity in ENTITY_TABLE}
@@ -279,12 +293,19 @@ RUN_PALETTES = (
 )
 
 
-def run_colors(entity: Entity, index: int) -> tuple[int, ...]:
+def run_colors(entity: Entity, index: int, comparison: bool = True) -> tuple[int, ...]:
     """``entity``'s series colours for run ``index`` of a comparison: its pitch-like and
-    yaw-like colours swapped for that run's palette (run 0 keeps the contract's)."""
+    yaw-like colours swapped for that run's palette (run 0 keeps the contract's), and a series
+    with a colour of its own (‖Ŵ‖_F's green) in the run's pitch colour, so that every run has
+    its own colour on every panel; the reference and the bounds keep theirs (the bounds take
+    the run's colour in the dashboard, :func:`dashboards.blueprints.comparison`). Not in a
+    ``comparison``: the contract's colours."""
+    if not comparison:
+        return entity.colors
     pitch, yaw = RUN_PALETTES[index % len(RUN_PALETTES)]
-    recolor = {PITCH_COLOR: pitch, YAW_COLOR: yaw}
-    return tuple(recolor.get(color, color) for color in entity.colors)
+    recolor = {PITCH_COLOR: pitch, YAW_COLOR: yaw, REFERENCE_COLOR: REFERENCE_COLOR}
+    recolor[BOUND_COLOR] = BOUND_COLOR
+    return tuple(recolor.get(color, pitch) for color in entity.colors)
 
 
 #: Recording properties: a run's identity and config, its outcome, a comparison's run order.

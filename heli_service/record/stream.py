@@ -63,7 +63,8 @@ def send_styles(
         rec.log(
             entity_path(root, entity.path),
             rr.SeriesLines(
-                names=shown, colors=np.array(run_colors(entity, index), dtype=np.uint32)
+                names=shown,
+                colors=np.array(run_colors(entity, index, bool(label)), dtype=np.uint32),
             ),
             static=True,
         )
