@@ -137,3 +137,24 @@ def test_rm_and_prune_dry_run_first_never_a_run_in_progress_nor_half_a_compariso
     assert list(folder.glob("*.partial")) and not list(folder.glob("*-ppc-*.rrd"))
     assert [r["in_progress"] for r in _ls(root, env)] == [True]
     assert_one_line_error(heli("prune", cwd=root, env=env), "needs a filter")
+
+
+def test_a_report_of_many_runs_is_a_row_per_run_and_names_what_differs(tmp_path):
+    """Issue 27.1: beyond four runs, ``heli report`` prints a row per run (its columns do not
+    grow with the runs) and its conditions warning names the keys, not every run's value."""
+    env = {**os.environ, "COLUMNS": "150"}
+    for i in range(6):
+        done = heli(
+            "run", "--duration", "0.3", "--x0", f"0.1,0.{i + 1},0,0", "--record", f"r{i}.rrd",
+            cwd=tmp_path, env=env,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+    done = heli("report", *[f"r{i}.rrd" for i in range(6)], cwd=tmp_path, env=env)
+    assert done.returncode == 0, done.stderr
+    rows = [line for line in done.stdout.splitlines() if line.startswith("│")]
+    assert len(rows) == 6 and all("completed" in row for row in rows), done.stdout
+    header = next(line for line in done.stdout.splitlines() if line.startswith("┃"))
+    assert header.count("┃") == 12  # run, ended, outcome, 4 metrics per axis: not per run
+    (warning,) = [line for line in done.stderr.splitlines() if line.strip()]
+    assert "the 6 runs were not made under the same conditions: they differ in run.x0" in warning
+    assert "ppc-" not in warning and len(warning) < 200

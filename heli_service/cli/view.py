@@ -111,6 +111,47 @@ def view(
             signal.signal(sig, old)
 
 
+#: the metrics a many-run report shows per axis, and their short headers (heli report
+#: --json has them all)
+RUNS_TABLE_METRICS = {
+    "max_abs_e_settled": "max|e|",
+    "rms_e_settled": "rms e",
+    "settling_time_s": "t_settle",
+    "energy": "energy",
+}
+
+
+def runs_table(document: dict[str, Any], status: dict[str, str], title: str) -> Table:
+    """Many runs, one row each: how it ended, its outcome, and :data:`RUNS_TABLE_METRICS`
+    per axis (the columns do not grow with the runs; ``--json`` has every metric)."""
+    from rich.markup import escape
+
+    from heli_service.core.metrics import METRIC_UNITS
+
+    table = Table(
+        title=title,
+        title_justify="left",
+        caption="max|e|, rms e: after run.settle_s; t_settle: settling_time_s (heli report"
+        " --json: every metric)",
+        caption_justify="left",
+    )
+    table.add_column("run")
+    table.add_column("ended")
+    table.add_column("outcome")
+    for axis in AXES:
+        for name, short in RUNS_TABLE_METRICS.items():
+            symbol = "θ" if axis == "pitch" else "φ"
+            unit = escape(f"[{METRIC_UNITS.get(name, '')}]")  # a unit, not a markup tag
+            table.add_column(f"{symbol} {short} {unit}", justify="right")
+    outcomes = document.get("outcome", {})
+    for label, metrics in document["runs"].items():
+        cells = [
+            fmt(metrics.get(axis, {}).get(name)) for axis in AXES for name in RUNS_TABLE_METRICS
+        ]
+        table.add_row(label, status.get(label, ""), str(outcomes.get(label, "")), *cells)
+    return table
+
+
 def comparison_table(
     document: dict[str, Any], status: dict[str, str] | None = None, title: str | None = None
 ) -> Table:
@@ -443,7 +484,9 @@ def report(
         document["info"] = {run.label: cmp.run_info(run) for run in runs}
         out.print_json(json.dumps(document))
         return
-    if len(runs) > 1:
+    if len(runs) > cmp.MANY_RUNS:  # a row per run: readable at any count
+        out.print(runs_table(document, status, f"{len(recordings)} recordings, {len(runs)} runs"))
+    elif len(runs) > 1:
         names = ", ".join(path.name for path in recordings)
         out.print(comparison_table(document, status, f"{names}: {' vs '.join(status)}"))
         out.print(outcomes_line(document))

@@ -283,11 +283,23 @@ def condition_differences(diff: Mapping[str, Mapping[str, Any]]) -> list[str]:
     ]
 
 
+#: beyond this many runs a comparison's words name what differs, not every run's value
+MANY_RUNS = 4
+
+
 def differences_warning(diff: Mapping[str, Mapping[str, Any]]) -> str | None:
-    """One line naming each differing condition with every run's value, or None."""
+    """One line naming each differing condition with every run's value (beyond
+    :data:`MANY_RUNS` runs: the keys alone), or None."""
     keys = condition_differences(diff)
     if not keys:
         return None
+    runs = max((len(diff[key]) for key in keys), default=0)
+    if runs > MANY_RUNS:
+        shown = ", ".join(keys[:8]) + (f" and {len(keys) - 8} more" if len(keys) > 8 else "")
+        return (
+            f"the {runs} runs were not made under the same conditions: they differ in {shown}"
+            " (--json gives each run's config); compared anyway"
+        )
     said = "; ".join(
         f"{key} ({', '.join(f'{label}: {_said(value)}' for label, value in diff[key].items())})"
         for key in keys
