@@ -9,7 +9,7 @@ import tomllib
 from conftest import ROOT, assert_one_line_error, heli
 
 from heli_service import config
-from heli_service.cli.config_keys import every_key
+from heli_service.config_docs import every_key
 
 
 def test_every_key_has_a_meaning_and_a_form():

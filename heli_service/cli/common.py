@@ -268,7 +268,7 @@ def experiment_config(
     except ConfigError as exc:
         if exc.key is None or not set_:
             raise
-        from heli_service.cli.config_keys import set_hint
+        from heli_service.config_docs import set_hint
 
         hint = set_hint(exc.key)
         raise ConfigError(f"{exc}; {hint}" if hint else str(exc)) from None

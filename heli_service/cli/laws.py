@@ -7,44 +7,16 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import inspect
-import io
-import re
-import tokenize
 from typing import Annotated, Any
 
 import typer
 
 from heli_service.cli.common import err, out
+from heli_service.config_docs import attribute_docs
 from heli_service.errors import ConfigError
 
 #: a law's parameters: (config section, parameter dataclass, fields that are not its own)
 _SEED_OWN_SKIP = {"model", "classic", "lqr_i", "pid", "variant", "rbf_seed", "u_max"}
-
-
-def attribute_docs(cls: type) -> dict[str, str]:
-    """The ``#:`` comment of each field of the dataclass ``cls``: on the field's line, or on
-    the lines just above it (as Sphinx reads them)."""
-    source = inspect.getsource(cls)
-    docs: dict[str, str] = {}
-    pending: list[str] = []
-    lines = source.splitlines()
-    comments: dict[int, str] = {}
-    for token in tokenize.generate_tokens(io.StringIO(source).readline):
-        if token.type == tokenize.COMMENT and token.string.startswith("#:"):
-            comments[token.start[0]] = token.string[2:].strip()
-    field = re.compile(r"^\s{4}(\w+)\s*:")
-    for number, line in enumerate(lines, start=1):
-        stripped = line.strip()
-        if stripped.startswith("#:"):
-            pending.append(comments.get(number, stripped[2:].strip()))
-            continue
-        match = field.match(line)
-        if match:
-            doc = comments.get(number)
-            docs[match.group(1)] = " ".join([*pending, doc] if doc else pending)
-        if stripped and not stripped.startswith("#"):
-            pending = []
-    return docs
 
 
 def _parameters(variant: str) -> list[tuple[str, Any, str]]:
