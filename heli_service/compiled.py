@@ -84,24 +84,24 @@ def _law(plugin: Any, period_s: float = 1e-3) -> np.ndarray:
 
 def compiled_law_step(plugin: Any = None):
     """The ``law_sample`` of the law's loop (:func:`kernels`), ready to call once per sample."""
-    law = _law(plugin)
-    return compiled(
-        kernels(plugin).law_sample,
-        lambda: (law, loop.initial_state(law), 0.0, 0.1, 0.1, *(0.0,) * 8),
-        entry_point=True,
-    )
+
+    def warm_up() -> tuple:
+        law = _law(plugin)
+        return (law, loop.initial_state(law), 0.0, 0.1, 0.1, *(0.0,) * 8)
+
+    return compiled(kernels(plugin).law_sample, warm_up, entry_point=True)
 
 
 def compiled_law_step_at(plugin: Any = None):
     """The ``law_step_at`` of the law's loop (:func:`kernels`), ready to call once per
     sample."""
-    law = _law(plugin)
-    hold = np.array((1.0, 0.0, 0.0))
-    return compiled(
-        kernels(plugin).law_step_at,
-        lambda: (law, loop.initial_state(law), hold, 0.0, 0.1, 0.1, 0.0, 0.0),
-        entry_point=True,
-    )
+
+    def warm_up() -> tuple:  # built only when the kernel is not ready yet (not per run)
+        law = _law(plugin)
+        hold = np.array((1.0, 0.0, 0.0))
+        return (law, loop.initial_state(law), hold, 0.0, 0.1, 0.1, 0.0, 0.0)
+
+    return compiled(kernels(plugin).law_step_at, warm_up, entry_point=True)
 
 
 def _warm_rk4_step() -> tuple:
@@ -141,8 +141,7 @@ def _warm_closed_loop(law: np.ndarray, count: int = 2) -> tuple:
 
 def compiled_closed_loop(plugin: Any = None):
     """The ``closed_loop`` of the law's loop (:func:`kernels`), ready to call."""
-    law = _law(plugin)
-    return compiled(kernels(plugin).closed_loop, lambda: _warm_closed_loop(law))
+    return compiled(kernels(plugin).closed_loop, lambda: _warm_closed_loop(_law(plugin)))
 
 
 def cost_per_sample_s(plugin: Any = None, samples: int = 2000) -> float:
@@ -202,12 +201,11 @@ def kernels(plugin: Any = None) -> ModuleType:
     an edit only in the loop's file)."""
     if plugin is None:
         return loop
+    if plugin.origin in _LOOPS:  # this process imported it already: no reading its sources
+        return _LOOPS[plugin.origin]  # again (a controller's first step in real time asks)
     from heli_service.plugin import source_digest
 
-    digest = source_digest(plugin)
-    key = f"{plugin.name}_{digest}"
-    if key in _LOOPS:
-        return _LOOPS[key]
+    key = f"{plugin.name}_{source_digest(plugin)}"
     template = inspect.getsource(loop)
     if template.count(_LAW_LINE) != 1:
         raise RuntimeError(f"{loop.__file__}: its law line {_LAW_LINE!r} is not there once")
@@ -230,7 +228,7 @@ def kernels(plugin: Any = None) -> ModuleType:
     module = importlib.util.module_from_spec(spec)
     sys.modules[name] = module
     spec.loader.exec_module(module)
-    _LOOPS[key] = module
+    _LOOPS[plugin.origin] = module
     return module
 
 

@@ -36,6 +36,9 @@ PlantFilter = Annotated[
     str | None, typer.Option("--plant", help="Only sim, serial or quanser runs.")
 ]
 TagFilter = Annotated[str | None, typer.Option("--tag", help="Only runs with this tag.")]
+InOpt = Annotated[
+    list[Path] | None, typer.Option("--in", help="Where the recordings are (default: recordings).")
+]
 
 
 def _paths(paths: list[Path] | None) -> list[Path]:
@@ -131,10 +134,7 @@ def ls(
 def tag(
     run: Annotated[str, typer.Argument(help="A run id (or its first characters).")],
     tags: Annotated[list[str], typer.Argument(help="Tags to add (words).")],
-    paths: Annotated[
-        list[Path] | None,
-        typer.Option("--in", help="Where the recordings are (default: recordings)."),
-    ] = None,
+    paths: InOpt = None,
 ) -> None:
     """Tag a run (kept beside the recordings in heli-notes.json: the recording is not rewritten).
 
@@ -156,10 +156,7 @@ def tag(
 def note(
     run: Annotated[str, typer.Argument(help="A run id (or its first characters).")],
     text: Annotated[str, typer.Argument(help="The note (replaces the run's note).")],
-    paths: Annotated[
-        list[Path] | None,
-        typer.Option("--in", help="Where the recordings are (default: recordings)."),
-    ] = None,
+    paths: InOpt = None,
 ) -> None:
     """Write a note on a run (kept beside the recordings, as tags are).
 
@@ -198,10 +195,7 @@ def _remove(chosen, every, dry_run: bool) -> None:
 
 def rm(
     runs: Annotated[list[str], typer.Argument(help="Run ids (or their first characters).")],
-    paths: Annotated[
-        list[Path] | None,
-        typer.Option("--in", help="Where the recordings are (default: recordings)."),
-    ] = None,
+    paths: InOpt = None,
     dry_run: DryRunOpt = False,
 ) -> None:
     """Remove the recordings of runs (never one a run is still writing).
