@@ -58,6 +58,11 @@ class PluginLaw:
     #: array the step gets; None: the params' fields in order, a (pitch, yaw) pair as 2 floats
     pack: Callable[[Any, Any, float], np.ndarray] | None = None
     state_size: int = 0  #: floats of the law's own state
+    #: (params instance, pitch, yaw, ref_pitch, ref_yaw [rad] at the first measurement) →
+    #: None to start, or one line saying why the law cannot start from there (the run then
+    #: ends ``infeasible`` before any voltage, as conventional PPC's does); None: it starts
+    #: from anywhere
+    start_check: Callable[[Any, float, float, float, float], str | None] | None = None
     origin: str = ""  #: ``module:attribute`` it was loaded from (set when it is found)
 
     @property
@@ -93,6 +98,24 @@ class PluginLaw:
             raise ConfigError(
                 f"controller.law.{key}: {first['msg']} (got {first.get('input')!r})"
             ) from None
+
+    def refusal(
+        self, params: Any, pitch: float, yaw: float, ref_pitch: float, ref_yaw: float
+    ) -> str | None:
+        """Why the law cannot start from this first measurement and reference [rad] (its
+        :attr:`start_check`'s line), or None. A check that raises is a bug of the law: a
+        RuntimeError naming it (the run fails, before any voltage)."""
+        if self.start_check is None:
+            return None
+        try:
+            said = self.start_check(params, pitch, yaw, ref_pitch, ref_yaw)
+        except Exception as exc:
+            raise RuntimeError(
+                f"law {self.name!r}: its start_check raised {type(exc).__name__}: {exc}"
+            ) from exc
+        if said is None or said == "":
+            return None
+        return " ".join(str(said).split())  # one line, whatever it returned
 
     def law_floats(self, params: Any, model: Any, period_s: float) -> np.ndarray:
         """The float64 array its step gets as ``params``."""
@@ -137,6 +160,12 @@ def load(origin: str, expected_name: str | None = None) -> PluginLaw:
             f"law {origin!r}: cannot import {module_name!r} ({err}); install its package"
             " or put it on PYTHONPATH"
         ) from None
+    except Exception as err:  # its module's own code failed (a SyntaxError, a raise, …)
+        where = f" (line {err.lineno})" if isinstance(err, SyntaxError) and err.lineno else ""
+        raise ConfigError(
+            f"law {origin!r}: importing {module_name!r} failed: {type(err).__name__}: "
+            f"{getattr(err, 'msg', None) or err}{where}; fix the law's module"
+        ) from None
     law = getattr(module, attribute, None)
     if not isinstance(law, PluginLaw):
         raise ConfigError(
@@ -177,6 +206,8 @@ def _check(law: PluginLaw, origin: str) -> None:
         ]
         if missing:
             raise ConfigError(f"law {origin!r}: params fields without a default: {missing}")
+    if law.start_check is not None and not callable(law.start_check):
+        raise ConfigError(f"law {origin!r}: start_check must be callable or None")
     if not isinstance(law.state_size, int) or not 0 <= law.state_size <= 4096:
         raise ConfigError(f"law {origin!r}: state_size must be an int in [0, 4096]")
 

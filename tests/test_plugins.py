@@ -248,6 +248,69 @@ def test_the_service_starts_an_installed_plug_in_only_when_its_config_allows_it(
         assert_one_line_error(done, "'run.law_from' may not be set by a remote start")
 
 
+CHECKED = r'''"""A PD law that starts only near its reference."""
+from heli_service.plugin import PluginLaw
+
+
+def step(p, state, t, pitch, yaw, pitch_rate, yaw_rate, rp, ry, rpr, ryr, rpa, rya):
+    return 12.0 - 40.0 * (pitch - rp) - 8.0 * (pitch_rate - rpr), -20.0 * (yaw - ry)
+
+
+def near(params, pitch, yaw, ref_pitch, ref_yaw):
+    if abs(yaw - ref_yaw) > 1.0:
+        return f"|e_yaw(0)| = {abs(yaw - ref_yaw):.2f} rad > 1 rad\n(it needs a near start)"
+    return None
+
+
+def broken(params, pitch, yaw, ref_pitch, ref_yaw):
+    return 1 / 0
+
+
+PD = PluginLaw(name="near_pd", doc="a PD law with a start check", step=step, start_check=near)
+BROKEN = PluginLaw(name="broken_pd", doc="its check raises", step=step, start_check=broken)
+'''
+
+
+def test_a_plug_in_s_start_check_refuses_before_any_voltage(tmp_path, cli_env):
+    """A plug-in's start check sees the first measurement and reference: a far start ends
+    ``infeasible`` with its reason in one line and no sample (no voltage), a near one runs; in
+    a sweep the far scenario is an infeasible row beside tracked ones; a check that raises
+    fails the run naming the law, before any voltage."""
+    from heli_service.record.readback import read_runs
+
+    (tmp_path / "checked_law.py").write_text(CHECKED)
+    env = {**cli_env, "PYTHONPATH": str(tmp_path)}
+
+    def run(*args: str) -> subprocess.CompletedProcess:
+        return heli("run", "--duration", "1", *args, cwd=tmp_path, env=env)
+
+    far = run("--law", "checked_law:PD", "--x0", "0,2,0,0", "--record", "far.rrd")
+    assert far.returncode == 1
+    assert_one_line_error(
+        far, "error: near_pd cannot start: |e_yaw(0)| = 2.00 rad > 1 rad (it needs a near start)"
+    )
+    (recorded,) = read_runs(tmp_path / "far.infeasible.rrd")
+    assert recorded.result.status == "infeasible" and len(recorded.samples) == 0
+    near = run("--law", "checked_law:PD", "--x0", "0,0.5,0,0", "--no-record", "--json")
+    assert near.returncode == 0, near.stderr
+    assert json.loads(near.stdout)["status"] == "completed"
+    done = heli(
+        "sweep", "--out", "sw", "--law", "checked_law:PD", "--variants", "near_pd",
+        "--vary", "x0.yaw=0.5,2", "--duration", "1", cwd=tmp_path, env=env,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    rows = pq.read_table(tmp_path / "sw" / "results.parquet").to_pylist()
+    outcomes = {row["x0.yaw"]: (row["outcome"], row["samples"]) for row in rows}
+    assert outcomes[2.0] == ("infeasible", 0) and outcomes[0.5][1] == 1000
+    broken = run("--law", "checked_law:BROKEN", "--record", "broken.rrd")
+    assert broken.returncode == 1
+    assert_one_line_error(
+        broken, "law 'broken_pd': its start_check raised ZeroDivisionError: division by zero"
+    )
+    (recorded,) = read_runs(tmp_path / "broken.failed.rrd")
+    assert recorded.result.status == "failed" and len(recorded.samples) == 0
+
+
 CLASH = """from heli_service.plugin import PluginLaw
 
 
@@ -271,6 +334,10 @@ def test_a_bad_plug_in_is_one_line(tmp_path, cli_env):
     assert_one_line_error(run("--law", "bad_laws:NOT_A_LAW"), "is not a heli_service.plugin")
     assert_one_line_error(run("--law", "no_such_module:X"), "cannot import 'no_such_module'")
     assert_one_line_error(run("--law", "bad_laws"), "give it as module:attribute")
+    (tmp_path / "typo_laws.py").write_text("def step(:\n")
+    assert_one_line_error(
+        run("--law", "typo_laws:X"), "importing 'typo_laws' failed: SyntaxError", "(line 1)"
+    )
     assert_one_line_error(run("--variant", "nope"), "no law named 'nope'", "heli_service.laws")
     assert_one_line_error(
         run("--variant", "lqr_i", "--set", "controller.law.k=1"), "[controller.law]"

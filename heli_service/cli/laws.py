@@ -87,7 +87,11 @@ def laws(
         raise ConfigError(f"no law named {name!r}; the laws are: {known} (see `heli laws`)")
     chosen = [law for law in every if name in (None, str(law.name))]
     for law in chosen:
-        origin = "" if law.name in LAWS else f" [from {plugin.find(str(law.name)).origin}]"
+        origin = ""
+        if law.name not in LAWS:
+            found = plugin.find(str(law.name))
+            checked = "; it checks its start" if found.start_check is not None else ""
+            origin = f" [from {found.origin}{checked}]"
         out.print(
             escape(f"{law.name}: {law.doc}" + ("" if law.funnel else " (no funnel)") + origin)
         )

@@ -102,7 +102,8 @@ class Outcome(StrEnum):
     TRACKED = "tracked"  #: max |e| over the last 5 s below 1e-2 rad on both axes
     DEGRADED = "degraded"  #: below 0.05 rad
     LOST = "lost"  #: otherwise, or a non-finite signal, or a safety trip
-    INFEASIBLE = "infeasible"  #: the law cannot start from x0 (conventional PPC)
+    #: the law cannot start from x0 (conventional PPC, or a plug-in law's start check)
+    INFEASIBLE = "infeasible"
     #: too short to judge: no sample at or after ``run.settle_s``, where the rule looks
     UNJUDGED = "unjudged"
 

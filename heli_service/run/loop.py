@@ -519,7 +519,13 @@ class _Run:
     def _check_feasible(
         self, controller: Controller, pitch: float, yaw: float, ref: RefSample
     ) -> None:
-        """Infeasible if the law cannot start from the first measurement (before any voltage)."""
+        """Infeasible if the law cannot start from the first measurement (before any voltage):
+        conventional PPC outside its funnel at t = 0, or a plug-in law's own start check."""
+        params = controller.params
+        if params.plugin is not None:
+            refusal = params.plugin.refusal(params.plugin_params, pitch, yaw, ref.pitch, ref.yaw)
+            if refusal is not None:
+                raise Infeasible(f"{self.cfg.run.variant} cannot start: {refusal}")
         outside = controller.start_violations(pitch - ref.pitch, yaw - ref.yaw)
         if outside:
             rho0 = controller.params.classic_funnel()[0]
