@@ -58,6 +58,10 @@ class PluginLaw:
     #: array the step gets; None: the params' fields in order, a (pitch, yaw) pair as 2 floats
     pack: Callable[[Any, Any, float], np.ndarray] | None = None
     state_size: int = 0  #: floats of the law's own state
+    #: its own signals, (name, unit) each: the first ``len(signals)`` floats of its state,
+    #: which its step writes every sample; recorded (``/law/signals``), exported and in
+    #: telemetry beside every law's signals. At most 4, names lower case.
+    signals: tuple[tuple[str, str], ...] = ()
     #: (params instance, pitch, yaw, ref_pitch, ref_yaw [rad] at the first measurement) →
     #: None to start, or one line saying why the law cannot start from there (the run then
     #: ends ``infeasible`` before any voltage, as conventional PPC's does); None: it starts
@@ -210,13 +214,45 @@ def _check(law: PluginLaw, origin: str) -> None:
         raise ConfigError(f"law {origin!r}: start_check must be callable or None")
     if not isinstance(law.state_size, int) or not 0 <= law.state_size <= 4096:
         raise ConfigError(f"law {origin!r}: state_size must be an int in [0, 4096]")
+    _check_signals(law, origin)
+
+
+def _check_signals(law: PluginLaw, origin: str) -> None:
+    from heli_service.core.laws import LAW_NAME, MAX_OWN_SIGNALS
+    from heli_service.schema import NAMES
+
+    signals = law.signals
+    shape = "a tuple of (name, unit) pairs, e.g. (('s_pitch', 'rad/s'),)"
+    if not isinstance(signals, tuple) or not all(
+        isinstance(pair, tuple) and len(pair) == 2 and all(isinstance(part, str) for part in pair)
+        for pair in signals
+    ):
+        raise ConfigError(f"law {origin!r}: signals must be {shape}")
+    names = [name for name, _ in signals]
+    if len(names) > MAX_OWN_SIGNALS:
+        raise ConfigError(
+            f"law {origin!r}: {len(names)} signals; a law records at most {MAX_OWN_SIGNALS}"
+        )
+    if len(names) > law.state_size:
+        raise ConfigError(
+            f"law {origin!r}: {len(names)} signals but state_size {law.state_size}; its signals"
+            " are its state's first floats (raise state_size)"
+        )
+    for name in names:
+        if not LAW_NAME.match(name) or name in NAMES:
+            raise ConfigError(
+                f"law {origin!r}: signal name {name!r} must match {LAW_NAME.pattern} and not be"
+                " one of every run's signals"
+            )
+    if len(set(names)) != len(names):
+        raise ConfigError(f"law {origin!r}: a signal is named twice: {names}")
 
 
 def _register(law: PluginLaw) -> None:
     from heli_service.core import laws
 
     module = law.origin.split(":")[0]
-    laws.register(laws.Law(law.name, law.doc, (), False, "law", module))
+    laws.register(laws.plugin_law(law.name, law.doc, module, law.signals))
 
 
 def find(name: str, origin: str | None = None) -> PluginLaw:

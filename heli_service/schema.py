@@ -14,6 +14,7 @@ from enum import StrEnum
 from typing import Any
 
 from heli_service.core.controller import SEED_VARIANTS, ControlOutput, Variant
+from heli_service.core.kernels.layout import OWN_SIGNALS
 from heli_service.core.laws import LAW_ONLY_SIGNALS, law_of
 from heli_service.errors import ConfigError
 
@@ -63,6 +64,10 @@ SIGNALS: tuple[tuple[str, str], ...] = (
     ("v_cross_yaw", "V"),
     ("integral_pitch", "rad·s, the law's integrator of e (lqr_i, pid)"),
     ("integral_yaw", "rad·s"),
+    *(
+        (name, "a plug-in law's own signal (its name and unit: the law's signals, in order)")
+        for name in OWN_SIGNALS
+    ),
     ("u_pitch", "V, applied"),
     ("u_yaw", "V"),
     ("u_limit_pitch", "V, the upper voltage limit in force (a soft start ramps both from 0)"),
@@ -124,6 +129,7 @@ _ROW_SOURCES: dict[str, str] = {
     "period_s": "period_s",
     "compute_s": "compute_s",
     "lateness_s": "lateness_s",
+    **{name: f"own[{i}]" for i, name in enumerate(OWN_SIGNALS)},
 }
 
 
@@ -136,7 +142,7 @@ def _row_builder() -> Callable[..., tuple]:
     values = ", ".join(_ROW_SOURCES.get(name, f"control.{name}") for name in NAMES)
     source = (
         "def sample_row(step, time_s, measurement, reference, control, applied, limit,"
-        " period_s, compute_s, lateness_s):\n"
+        " period_s, compute_s, lateness_s, own):\n"
         f"    return ({values})\n"
     )
     namespace: dict[str, Any] = {}
@@ -146,11 +152,13 @@ def _row_builder() -> Callable[..., tuple]:
 
 sample_row = _row_builder()
 sample_row.__doc__ = """One row in the order of :data:`SIGNALS`: sample_row(step, time_s, measurement,
-reference, control, applied, limit, period_s, compute_s, lateness_s).
+reference, control, applied, limit, period_s, compute_s, lateness_s, own).
 
 ``measurement`` is a driver's Measurement, ``reference`` a RefSample, ``control`` the
 controller's ControlOutput, ``applied`` the voltages the driver wrote [V], ``limit`` the upper
-voltage limits in force (pitch, yaw) [V], the timings in s."""
+voltage limits in force (pitch, yaw) [V], the timings in s, ``own`` a plug-in law's own
+signals (:data:`~heli_service.core.kernels.layout.OWN_SIGNALS`' floats, NaN where it has
+none: the Controller's ``own_signals``)."""
 
 
 #: SCHED_FIFO priority real-time loops (the control loop, the device emulator) ask for by

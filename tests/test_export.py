@@ -14,7 +14,11 @@ from rerun.chunk import RrdReader
 
 import heli_service
 from heli_service.record.readback import read_run
-from heli_service.schema import NAMES, UNITS, EventKind
+from heli_service.core.kernels.layout import OWN_SIGNALS
+from heli_service.schema import COLUMN, NAMES, UNITS, EventKind
+
+#: what a built-in law's run exports: every signal but the columns of a plug-in's own
+EXPORTED = tuple(name for name in NAMES if name not in OWN_SIGNALS)
 
 
 @pytest.fixture(scope="module")
@@ -41,16 +45,17 @@ def test_csv_reads_back_equal_to_the_recording(recorded, cli_env):
     samples = read_run(path).samples
     with path.with_suffix(".csv").open(newline="") as file:
         rows = list(csv.reader(file))
-    assert tuple(rows[0]) == NAMES
+    assert tuple(rows[0]) == EXPORTED
     units = dict(zip(rows[0], rows[1], strict=True))  # the second header line
     assert (units["pitch"], units["yaw_rate"], units["u_pitch"], units["time_s"]) == (
         "rad", "rad/s", "V", "s",
     )  # fmt: skip
     assert (units["integral_yaw"], units["psi_pitch"], units["step"]) == ("rad·s", "1", "1")
     table = np.array([[float(cell) for cell in row] for row in rows[2:]])
-    assert table.shape == samples.shape == (1000, len(NAMES))
+    samples = samples[:, [COLUMN[name] for name in EXPORTED]]
+    assert table.shape == samples.shape == (1000, len(EXPORTED))
     np.testing.assert_array_equal(table, samples)  # repr round-trips every float exactly
-    assert np.isinf(table[0, NAMES.index("bound_yaw")])  # the funnel starts at ∞
+    assert np.isinf(table[0, EXPORTED.index("bound_yaw")])  # the funnel starts at ∞
 
 
 def test_parquet_reads_back_equal_with_events_and_config(recorded, cli_env):
@@ -61,8 +66,8 @@ def test_parquet_reads_back_equal_with_events_and_config(recorded, cli_env):
     assert done.returncode == 0, done.stderr
     run = read_run(path)
     table = pq.read_table(path.with_suffix(".parquet"))
-    assert tuple(table.column_names) == NAMES
-    for name in NAMES:
+    assert tuple(table.column_names) == EXPORTED
+    for name in EXPORTED:
         np.testing.assert_array_equal(table.column(name).to_numpy(), run.column(name), name)
         assert table.schema.field(name).metadata[b"unit"].decode() == UNITS[name]
     assert table.schema.field("bound_yaw").metadata == {b"unit": b"rad"}
@@ -80,12 +85,12 @@ def test_mat_reads_back_equal_with_events_and_config(recorded, cli_env):
     assert done.returncode == 0, done.stderr
     run = read_run(path)
     mat = loadmat(path.with_suffix(".mat"))
-    for name in NAMES:
+    for name in EXPORTED:
         assert mat[name].shape == (len(run.samples), 1), name
         np.testing.assert_array_equal(mat[name].ravel(), run.column(name), name)
     assert json.loads(str(mat["config_json"][0])) == json.loads(run.properties["config_json"])
     units = mat["units"][0, 0]
-    assert {name: str(units[name][0]) for name in NAMES} == UNITS
+    assert {name: str(units[name][0]) for name in EXPORTED} == {n: UNITS[n] for n in EXPORTED}
     events = mat["events"][0, 0]
     kinds = [str(cell[0]) for cell in events["kind"].ravel()]
     assert kinds == [str(e.kind) for e in run.events]
@@ -171,7 +176,7 @@ def _raw_error(path, axis: str) -> tuple[np.ndarray, np.ndarray]:
 def test_load_gives_signals_events_config_and_metrics(recorded):
     path, said = recorded
     run = heli_service.load(path)
-    assert tuple(run.signals) == NAMES
+    assert tuple(run.signals) == EXPORTED
     assert all(len(values) == said["samples"] for values in run.signals.values())
     for axis in ("pitch", "yaw"):
         t, e = _raw_error(path, axis)
@@ -245,7 +250,7 @@ def test_a_notebook_loads_a_run_as_a_dataframe_and_many_runs_as_one_table(record
     path, said = recorded
     run = heli_service.load(path)
     frame = run.to_dataframe()
-    assert list(frame.columns) == list(NAMES) and len(frame) == len(run.samples)
+    assert list(frame.columns) == list(EXPORTED) and len(frame) == len(run.samples)
     np.testing.assert_array_equal(frame["e_pitch"].to_numpy(), run.column("e_pitch"))
     assert frame.attrs["units"]["pitch_rate"] == "rad/s"
     shutil.copy(path, tmp_path / "a.rrd")

@@ -14,6 +14,7 @@ from drivers.base import Measurement
 from drivers.sim import SimPlant
 from heli_service import config
 from heli_service.core.controller import ControlOutput
+from heli_service.core.kernels.layout import OWN_SIGNALS
 from heli_service.core.reference import Hold, RefSample, Sine, Steps
 from heli_service.errors import DriverError
 from heli_service.run.loop import BlockFeeder, EventLog, RunControl, SaturationWatch, run_experiment
@@ -58,7 +59,8 @@ def test_sample_row_puts_every_signal_in_its_named_column():
     applied = (next(counter), next(counter))
     limit = (next(counter), next(counter))
     step, time_s, period, compute, late = (next(counter) for _ in range(5))
-    row = sample_row(int(step), time_s, m, ref, out, applied, limit, period, compute, late)
+    own = tuple(next(counter) for _ in OWN_SIGNALS)
+    row = sample_row(int(step), time_s, m, ref, out, applied, limit, period, compute, late, own)
 
     expected = {
         "step": step,
@@ -70,6 +72,7 @@ def test_sample_row_puts_every_signal_in_its_named_column():
         "period_s": period,
         "compute_s": compute,
         "lateness_s": late,
+        **dict(zip(OWN_SIGNALS, own, strict=True)),  # a plug-in's own signals
     }
     for name in NAMES:
         if name in expected:

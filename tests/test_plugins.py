@@ -311,6 +311,75 @@ def test_a_plug_in_s_start_check_refuses_before_any_voltage(tmp_path, cli_env):
     assert recorded.result.status == "failed" and len(recorded.samples) == 0
 
 
+OWN = r'''"""A PD law on sliding surfaces, which it records as its own signals."""
+import numba
+
+from heli_service.plugin import PluginLaw
+
+
+@numba.njit
+def step(p, state, t, pitch, yaw, pitch_rate, yaw_rate, rp, ry, rpr, ryr, rpa, rya):
+    state[0] = pitch_rate + 5.0 * (pitch - rp)  # its surfaces: its own signals, every sample
+    state[1] = yaw_rate + 5.0 * (yaw - ry)
+    state[2] += 1.0  # its state beyond its signals: not recorded
+    return 12.0 - 8.0 * state[0], -4.0 * state[1]
+
+
+SURFACES = PluginLaw(
+    name="surface_pd",
+    doc="a PD law on sliding surfaces",
+    step=step,
+    state_size=3,
+    signals=(("s_pitch", "rad/s"), ("s_yaw", "rad/s")),
+)
+TOO_MANY = PluginLaw(
+    name="too_many", doc="more signals than state", step=step, state_size=1,
+    signals=(("a", "1"), ("b", "1")),
+)  # fmt: skip
+'''
+
+
+def test_a_plug_in_s_own_signals_are_recorded_exported_and_drawn(tmp_path, cli_env):
+    """A plug-in's ``signals`` (its state's first floats) are in its recording under
+    ``/law/signals``, by its names, offline (the compiled block loop) and in real time (the
+    per-sample loop), equal to what they are computed from in the recorded e and rates; its
+    export names them with their units and leaves the columns it does not use out; its
+    dashboard has their panel; a law that declares more signals than its state is one line."""
+    from rerun.chunk import RrdReader
+
+    (tmp_path / "own_law.py").write_text(OWN)
+    env = {**cli_env, "PYTHONPATH": str(tmp_path)}
+    for how in ("offline", "realtime"):
+        extra = ("--realtime",) if how == "realtime" else ()
+        done = heli(
+            "run", "--law", "own_law:SURFACES", "--duration", "1", *extra,
+            "--record", f"{how}.rrd", cwd=tmp_path, env=env,
+        )  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        run = read_run(tmp_path / f"{how}.rrd")
+        assert run.own_labels == (("s_pitch", "rad/s"), ("s_yaw", "rad/s"))
+        signals = run.signals
+        assert len(signals["s_pitch"]) == 1000 and "law_0" not in signals
+        for axis in ("pitch", "yaw"):
+            expected = signals[f"{axis}_rate"] + 5.0 * signals[f"e_{axis}"]
+            np.testing.assert_allclose(signals[f"s_{axis}"], expected, rtol=0, atol=1e-12)
+        assert np.isnan(run.column("law_2")).all()  # its third float is state, not a signal
+    paths = {str(chunk.entity_path) for chunk in RrdReader(tmp_path / "offline.rrd").stream()}
+    assert "/law/signals" in paths
+    done = heli("export", "offline.rrd", "--out", "o.csv", cwd=tmp_path, env=env)
+    assert done.returncode == 0, done.stderr
+    header, units = (tmp_path / "o.csv").read_text().splitlines()[:2]
+    names, unit_of = header.split(","), dict(zip(header.split(","), units.split(","), strict=True))
+    assert unit_of["s_pitch"] == unit_of["s_yaw"] == "rad/s"
+    assert not any(name.startswith("law_") for name in names)
+    from heli_service.record.contract import recorded_entities
+
+    panels = [entity.panel for entity in recorded_entities(run.properties)]
+    assert "the law's own signals: s_pitch [rad/s], s_yaw [rad/s]" in panels
+    bad = heli("run", "--law", "own_law:TOO_MANY", "--no-record", cwd=tmp_path, env=env)
+    assert_one_line_error(bad, "2 signals but state_size 1")
+
+
 CLASH = """from heli_service.plugin import PluginLaw
 
 

@@ -179,7 +179,7 @@ def test_schema_and_liveliness(refusing_server):
     with client(refusing_server.endpoint) as s:
         replies = list(s.get("heli/rig1/schema/state", timeout=5))
         layout = json.loads(replies[0].ok.payload.to_string())
-        assert layout["name"] == "heli.state.v5" and layout["fields"] == list(STATE_FIELDS)
+        assert layout["name"] == "heli.state.v6" and layout["fields"] == list(STATE_FIELDS)
         assert struct.calcsize(layout["struct"]) == 8 * len(layout["fields"])
         alive = [str(r.ok.key_expr) for r in s.liveliness().get("heli/*/alive/**", timeout=5)]
         assert alive == ["heli/rig1/alive/service"]

@@ -91,7 +91,9 @@ def laws(
         if law.name not in LAWS:
             found = plugin.find(str(law.name))
             checked = "; it checks its start" if found.start_check is not None else ""
-            origin = f" [from {found.origin}{checked}]"
+            signals = ", ".join(f"{n} [{u}]" for n, u in found.signals)
+            recorded = f"; its own signals: {signals}" if signals else ""
+            origin = f" [from {found.origin}{checked}{recorded}]"
         out.print(
             escape(f"{law.name}: {law.doc}" + ("" if law.funnel else " (no funnel)") + origin)
         )

@@ -158,7 +158,7 @@ def law_parameters(params: ControllerParams, period_s: float) -> np.ndarray:
     if params.plugin is not None:
         law = params.plugin
         own = law.law_floats(params.plugin_params, params.model, period_s)
-        return plugin.parameters(params.u_max, law.state_size, own)
+        return plugin.parameters(params.u_max, law.state_size, own, len(law.signals))
     if params.variant is Variant.LQR_I or params.variant is Variant.PID:
         chosen = params.lqr_i if params.variant is Variant.LQR_I else params.pid
         block = baseline.feedforward_block(
@@ -189,6 +189,10 @@ def law_design(params: ControllerParams) -> dict[str, object]:
     if params.variant is Variant.PID:
         p = params.pid
         return {"kp": list(p.kp), "ki": list(p.ki), "kd": list(p.kd), **_feedforward(p)}
+    if params.plugin is not None and params.plugin.signals:
+        # a plug-in's own signals, named for the recorder and every reader of the recording
+        # (which may not have the plug-in installed)
+        return {"signals": [list(label) for label in params.plugin.signals]}
     return {}
 
 

@@ -12,7 +12,13 @@ import re
 from dataclasses import dataclass
 
 from heli_service.core.controller import Variant
-from heli_service.core.kernels.layout import O_INTEGRAL, O_SEED_END, O_SEED_FIRST, OUT_FIELDS
+from heli_service.core.kernels.layout import (
+    O_INTEGRAL,
+    O_SEED_END,
+    O_SEED_FIRST,
+    OUT_FIELDS,
+    OWN_SIGNALS,
+)
 
 #: the seed family's own outputs: the funnel (bound, ω, clock, Ψ), the NN, Ξ̂, the decoupling
 SEED_SIGNALS = OUT_FIELDS[O_SEED_FIRST:O_SEED_END]
@@ -32,6 +38,9 @@ class Law:
     #: plug-in's, ``[controller.law]``)
     params: str
     doc_module: str  #: the module whose docstring is its whole doc (``heli laws NAME``)
+    #: a plug-in's own signals, (name, unit) each, recorded in the :data:`OWN_SIGNALS`
+    #: columns in this order (its ``own_signals`` are those columns)
+    labels: tuple[tuple[str, str], ...] = ()
 
 
 _SEED = (SEED_SIGNALS, True)
@@ -67,8 +76,12 @@ LAWS: dict[Variant, Law] = {
     )
 }
 
-#: every signal that only some law has
-LAW_ONLY_SIGNALS = frozenset(name for law in LAWS.values() for name in law.own_signals)
+#: every signal that only some law has (a plug-in's own: the generic OWN_SIGNALS columns)
+LAW_ONLY_SIGNALS = frozenset(
+    (*(name for law in LAWS.values() for name in law.own_signals), *OWN_SIGNALS)
+)
+#: how many own signals a plug-in law may record
+MAX_OWN_SIGNALS = len(OWN_SIGNALS)
 
 
 #: what a law's name may be (a plug-in's too): it is a config value, a file name and a label
@@ -81,6 +94,20 @@ _PLUGINS: dict[str, Law] = {}
 def register(law: Law) -> None:
     """Know the plug-in law ``law`` by its name from now on."""
     _PLUGINS[str(law.name)] = law
+
+
+def plugin_law(name: str, doc: str, module: str, labels: tuple[tuple[str, str], ...] = ()) -> Law:
+    """A plug-in law's :class:`Law`: no funnel, its own signals ``labels`` (name, unit) in the
+    first of the :data:`OWN_SIGNALS` columns."""
+    return Law(name, doc, OWN_SIGNALS[: len(labels)], False, "law", module, tuple(labels))
+
+
+def remember_recorded(variant: str, labels: tuple[tuple[str, str], ...]) -> None:
+    """Know a plug-in law this process has not loaded (a recorder's process, a reader of its
+    recording) by the own signals its recording names, unless it is known already."""
+    if variant in _BUILTIN_NAMES or variant in _PLUGINS or not labels:
+        return
+    register(plugin_law(variant, "a law not installed here", "", labels))
 
 
 def law_of(variant: str) -> Law:

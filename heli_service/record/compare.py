@@ -36,7 +36,7 @@ from heli_service.record.contract import (
     HELI_PROPERTIES,
     PARTIAL_SUFFIX,
     RESULT_PROPERTIES,
-    entities_of,
+    recorded_entities,
     run_root,
 )
 from heli_service.record.readback import RecordedRun, read_runs
@@ -337,7 +337,7 @@ class ComparisonWriter:
             panel_ranges(runs),
             legend_corners(runs),
             largest_limit_v(runs),
-            {run.label: entities_of(run.config.run.variant) for run in runs},
+            {run.label: recorded_entities(run.properties) for run in runs},
         )
         rec = open_stream(f"compare-{self.path.stem}", partial, dashboard)
         try:
@@ -358,7 +358,7 @@ def _send_run(rec, run: RecordedRun, index: int) -> None:
     send_properties(rec, HELI_PROPERTIES, run.properties, root)
     if run.result is not None:
         send_properties(rec, RESULT_PROPERTIES, run.result.to_properties(), root)
-    entities = entities_of(run.config.run.variant)
+    entities = recorded_entities(run.properties)
     send_styles(rec, root, run.label, index, entities)
     send_rows(rec, run.samples, root, entities)
     for event in run.events:

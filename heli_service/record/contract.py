@@ -9,11 +9,15 @@ coloured, and the dashboard panel that shows it. Everything else here is derived
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
+from typing import Any
 
+from heli_service.core.kernels.layout import OWN_SIGNALS
+from heli_service.core.laws import law_of, remember_recorded
 from heli_service.core.model import SEED_U_MAX_V
-from heli_service.schema import EventKind, law_signals
+from heli_service.schema import EventKind, Variant, law_signals
 
 APPLICATION_ID = "heli_2dof"
 
@@ -215,8 +219,51 @@ FIGURE_PANELS = (
     "tracking/pitch", "tracking/yaw", "error/pitch", "error/yaw", "control/v", "control/u",
 )  # fmt: skip
 
-#: Sub-path → entity, in panel order.
-ENTITIES: Mapping[str, Entity] = {entity.path: entity for entity in ENTITY_TABLE}
+#: A plug-in law's own signals (extends DESIGN §6), its series named by the law
+#: (:attr:`~heli_service.core.laws.Law.labels`): this entry is how a reader finds them.
+OWN_ENTITY = Entity(
+    "law/signals",
+    OWN_SIGNALS,
+    OWN_SIGNALS,
+    (0x2CA02CFF, 0x9467BDFF, 0x8C564BFF, 0xE377C2FF),
+    "the law's own signals",
+    compared=False,  # each plug-in its own; a comparison shows what every law has
+)
+
+#: Sub-path → entity, in panel order (a plug-in's own signals last).
+ENTITIES: Mapping[str, Entity] = {entity.path: entity for entity in (*ENTITY_TABLE, OWN_ENTITY)}
+
+
+def own_entity(labels: tuple[tuple[str, str], ...]) -> Entity:
+    """:data:`OWN_ENTITY` for a law whose own signals are ``labels`` ((name, unit) each)."""
+    n = len(labels)
+    shown = ", ".join(f"{name} [{unit}]" if unit else name for name, unit in labels)
+    return replace(
+        OWN_ENTITY,
+        columns=OWN_SIGNALS[:n],
+        series=tuple(name for name, _ in labels),
+        colors=OWN_ENTITY.colors[:n],
+        panel=f"the law's own signals: {shown}",
+    )
+
+
+def recorded_labels(properties: Mapping[str, Any]) -> tuple[tuple[str, str], ...]:
+    """A plug-in law's own signals as its recording's ``heli`` properties name them (its
+    ``law_json``), or none."""
+    try:
+        design = json.loads(str(properties.get("law_json") or "{}"))
+    except ValueError:
+        return ()
+    signals = design.get("signals", ()) if isinstance(design, dict) else ()
+    return tuple((str(pair[0]), str(pair[1])) for pair in signals if len(pair) == 2)
+
+
+def recorded_entities(properties: Mapping[str, Any]) -> tuple[Entity, ...]:
+    """:func:`entities_of` the law a run's ``heli`` properties name, a plug-in's own signals
+    too when this process has not loaded it (a recorder's process, a reader)."""
+    variant = str(properties.get("variant", Variant.PPC))
+    remember_recorded(variant, recorded_labels(properties))
+    return entities_of(variant)
 
 
 def entities_of(variant: str) -> tuple[Entity, ...]:
@@ -230,6 +277,9 @@ def entities_of(variant: str) -> tuple[Entity, ...]:
             chosen.append(entity)
         elif entity.funnel and entity.columns[0] in signals:
             chosen.append(_without_funnel(entity))
+    labels = law_of(variant).labels
+    if labels:
+        chosen.append(own_entity(labels))
     return tuple(chosen)
 
 

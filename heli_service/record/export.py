@@ -31,7 +31,6 @@ import numpy as np
 
 from heli_service.errors import ConfigError, RecordingError
 from heli_service.run.result import json_safe
-from heli_service.schema import NAMES, UNITS
 
 if TYPE_CHECKING:  # readback loads rerun (~0.35 s): not for `heli --help`
     from heli_service.record.readback import RecordedRun
@@ -75,8 +74,9 @@ def default_path(recording: Path, fmt: ExportFormat) -> Path:
 
 
 def signals_of(run: RecordedRun) -> dict[str, np.ndarray]:
-    """Each signal of the run by its schema name (float64 columns, ``step`` as int64)."""
-    columns = {name: run.column(name) for name in NAMES}
+    """Each signal of the run by its schema name, a plug-in's own by the names it gives them
+    (:attr:`RecordedRun.signals`; float64 columns, ``step`` as int64)."""
+    columns = dict(run.signals)
     columns["step"] = columns["step"].astype(np.int64)
     return columns
 
@@ -131,7 +131,7 @@ def write_csv(run: RecordedRun, path: Path) -> None:
     with path.open("w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(columns)
-        writer.writerow(UNITS[name] for name in columns)
+        writer.writerow(run.units[name] for name in columns)
         writer.writerows([repr(v) for v in row] for row in rows)
 
 
@@ -144,7 +144,7 @@ def write_parquet(run: RecordedRun, path: Path) -> None:
     columns = signals_of(run)
     schema = pa.schema(
         [
-            pa.field(name, pa.array(values[:0]).type, metadata={"unit": UNITS[name]})
+            pa.field(name, pa.array(values[:0]).type, metadata={"unit": run.units[name]})
             for name, values in columns.items()
         ]
     )
@@ -177,7 +177,7 @@ def write_mat(run: RecordedRun, path: Path) -> None:
     }
     variables = {
         **signals_of(run),
-        "units": {name: UNITS[name] for name in NAMES},
+        "units": {name: run.units[name] for name in signals_of(run)},
         "events": events,
         "config_json": run.config.model_dump_json(),
         "properties_json": json.dumps(json_safe(run.properties)),

@@ -32,7 +32,7 @@ from heli_service.record.contract import (
     PARTIAL_SUFFIX,
     RESULT_PROPERTIES,
     Entity,
-    entities_of,
+    recorded_entities,
 )
 from heli_service.record.live_stream import LiveStream
 from heli_service.record.rrd_file import check_writable, final_path
@@ -45,7 +45,7 @@ from heli_service.record.stream import (
     send_styles,
 )
 from heli_service.run.result import Event, RunSummary
-from heli_service.schema import NAMES, EventKind, Status, Variant
+from heli_service.schema import NAMES, EventKind, Status
 
 #: How often a block of samples is sent [s]: ~100 rows at 1 kHz, one call per entity (the
 #: live view sends every other block, :data:`~heli_service.record.live_stream.LIVE_BLOCK_S`).
@@ -107,7 +107,7 @@ class LiveRun:
         if self.info is None:
             self.info = dict(info)
             volts_v = _largest_limit_v(self.info)
-            entities = entities_of(str(self.info.get("variant", Variant.PPC)))
+            entities = recorded_entities(self.info)
             # opened before the run's limits and law were known
             redraw = volts_v != SEED_U_MAX_V or entities != self.entities
             self.entities = entities

@@ -20,6 +20,7 @@ import numpy as np
 
 from heli_service import config as config_mod
 from heli_service.config import Config
+from heli_service.core.kernels.layout import OWN_SIGNALS
 from heli_service.core.metrics import Outcome
 from heli_service.core.model import AXES
 from heli_service.errors import ConfigError, RecordingError
@@ -37,6 +38,7 @@ from heli_service.record.contract import (
     TIME_TIMELINE,
     entity_path,
     property_path,
+    recorded_labels,
     run_root,
 )
 from heli_service.record.rrd_file import whole_length
@@ -78,18 +80,39 @@ class RecordedRun:
         return self.samples[:, COLUMN[name]]
 
     @property
+    def own_labels(self) -> tuple[tuple[str, str], ...]:
+        """A plug-in law's own signals, (name, unit) each, as the recording names them."""
+        return recorded_labels(self.properties)
+
+    @property
     def signals(self) -> dict[str, np.ndarray]:
         """Every signal by name, in the schema's order (views of :attr:`samples`; units in
-        :data:`heli_service.schema.UNITS`)."""
-        return {name: self.samples[:, index] for name, index in COLUMN.items()}
+        :attr:`units`); a plug-in law's own signals by the names it gives them, in place of the
+        generic ``law_i`` columns (the ones it does not use are left out)."""
+        labels = self.own_labels
+        named: dict[str, np.ndarray] = {}
+        for name, index in COLUMN.items():
+            if name in OWN_SIGNALS:
+                i = OWN_SIGNALS.index(name)
+                if i < len(labels):
+                    named[labels[i][0]] = self.samples[:, index]
+                continue
+            named[name] = self.samples[:, index]
+        return named
+
+    @property
+    def units(self) -> dict[str, str]:
+        """The unit of each of :attr:`signals` (:data:`heli_service.schema.UNITS`; a plug-in's
+        own signals, the units it gives them)."""
+        from heli_service.schema import UNITS
+
+        return {**UNITS, **dict(self.own_labels)}
 
     def to_dataframe(self):
         """The signals as a pandas DataFrame, one row per sample, one column per signal; the
         units in ``frame.attrs["units"]`` (pandas is the optional extra ``heli-service[pandas]``)."""
-        from heli_service.schema import UNITS
-
         frame = _pandas().DataFrame(self.signals)
-        frame.attrs["units"] = dict(UNITS)
+        frame.attrs["units"] = {name: self.units[name] for name in frame.columns}
         frame.attrs["run_id"] = str(self.properties.get("run_id", ""))
         return frame
 

@@ -20,7 +20,7 @@ from heli_service.record.contract import (
     HELI_PROPERTIES,
     RESULT_PROPERTIES,
     Entity,
-    entities_of,
+    recorded_entities,
 )
 from heli_service.record.rrd_file import disk_cause, write_cause
 from heli_service.record.stream import (
@@ -32,7 +32,6 @@ from heli_service.record.stream import (
     send_styles,
 )
 from heli_service.run.result import Event
-from heli_service.schema import Variant
 
 if TYPE_CHECKING:  # rerun loads only where a stream is opened (~0.35 s): not in a run's
     # process whose recorder is a child
@@ -70,7 +69,7 @@ class StreamWriter:
         (:class:`~heli_service.record.live_stream.LiveStream`, one stream to every URL)."""
         from dashboards import single_run
 
-        self.entities = entities_of(str(props.get("variant", Variant.PPC)))
+        self.entities = recorded_entities(props)
         dashboard = single_run(volts_v=self.volts_v, entities=self.entities)
         self.rec = open_stream(self.run_id, self.partial, dashboard)
         self.rec.send_recording_name(self.run_id)

@@ -21,8 +21,12 @@ from heli_service.core.controller import (
     law_parameters,
     seed_family,
 )
+from heli_service.core.kernels.layout import OUT_WIDTH, OWN_SIGNALS
 from heli_service.core.model import AXES
 from heli_service.core.reference import RefSample
+
+#: the own signals of a law that records none
+_NO_OWN = (math.nan,) * len(OWN_SIGNALS)
 
 
 class Controller:
@@ -65,6 +69,19 @@ class Controller:
             else np.empty((0, 2))
         )
         self._out = loop.outputs_of(self.state)
+        plugin = self.params.plugin
+        #: how many of the law's state floats are its own signals (a plug-in's ``signals``)
+        self._own = len(plugin.signals) if plugin is not None else 0
+
+    def own_signals(self) -> tuple[float, ...]:
+        """The law's own signals after its last step, one float per
+        :data:`~heli_service.core.kernels.layout.OWN_SIGNALS` column: a plug-in's ``signals``
+        (the first floats of its state), NaN beyond them and for every built-in law."""
+        if not self._own:
+            return _NO_OWN
+        first = OUT_WIDTH
+        values = self.state[first : first + self._own].tolist()
+        return (*values, *_NO_OWN[self._own :])
 
     @property
     def xi_hat(self) -> tuple[float, float]:

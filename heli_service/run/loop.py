@@ -400,7 +400,8 @@ class _Run:
             # offline the sample period is the loop's Ts (wall time between samples is only the
             # previous one's compute, which compute_s holds)
             since = start - prev_start if realtime else period
-            row = sample_row(k, t, m, ref, out, u, limit, since, end - start, lateness)
+            own = controller.own_signals()
+            row = sample_row(k, t, m, ref, out, u, limit, since, end - start, lateness, own)
             rows[k] = row
             for publish in sample_taps:
                 publish(row)

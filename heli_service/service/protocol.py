@@ -13,10 +13,10 @@ Keys, for a rig id ``<rig>``::
     heli/<rig>/alive/service    liveliness token of the service
     heli/<rig>/alive/operator/<id>  liveliness token of an attached operator (``cmd start --attach``)
 
-State layout ``heli.state.v5``: one little-endian C struct per sample, ``struct`` format
+State layout ``heli.state.v6``: one little-endian C struct per sample, ``struct`` format
 :data:`STATE_STRUCT` (an unsigned 64-bit ``step`` then float64s), fields in the order of
 :data:`STATE_FIELDS`, units as in :mod:`heli_service.schema`. The encoding of every sample
-is ``application/octet-stream;heli.state.v5`` and its attachment is the run id (UTF-8), so a
+is ``application/octet-stream;heli.state.v6`` and its attachment is the run id (UTF-8), so a
 subscriber in any language can decode it: 8 + 8·(n−1) bytes, no padding.
 
 Commands (:class:`Op`) carry a JSON body (:class:`StartRequest`, a reference config) and get
@@ -47,7 +47,7 @@ from heli_service.schema import COLUMN, NAMES, EventKind, PlantKind, Status, Var
 #: axis after the bounds (omega_pitch, omega_yaw, funnel_clock_pitch, funnel_clock_yaw); v4: the
 #: voltage limits in force after the applied voltages (u_limit_pitch, u_limit_yaw); v5: the
 #: decoupling share of v after v (v_cross_pitch, v_cross_yaw)
-SCHEMA_NAME = "heli.state.v5"
+SCHEMA_NAME = "heli.state.v6"
 #: Every signal but ``period_s`` (a subscriber measures its own arrival times).
 STATE_FIELDS: tuple[str, ...] = tuple(name for name in NAMES if name != "period_s")
 STATE_STRUCT = "<Q" + "d" * (len(STATE_FIELDS) - 1)

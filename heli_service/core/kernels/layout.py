@@ -99,7 +99,10 @@ LOOP_ROW_FIELDS = (
 )
 #: ... then every law output but U, in :data:`OUT_FIELDS`' order (each one a signal)
 LAW_ROW_FIELDS = tuple(name for name in OUT_FIELDS if name not in ("u_pitch", "u_yaw"))
-ROW_FIELDS = LOOP_ROW_FIELDS + LAW_ROW_FIELDS
+#: ... then a plug-in law's own signals: the first floats of its own state, as many as its
+#: ``signals`` names (NaN beyond them, and for every built-in law)
+OWN_SIGNALS = ("law_0", "law_1", "law_2", "law_3")
+ROW_FIELDS = LOOP_ROW_FIELDS + LAW_ROW_FIELDS + OWN_SIGNALS
 #: where each of :data:`LAW_ROW_FIELDS` is in the law's output slots
 LAW_ROW_SLOTS = np.array([OUT_FIELDS.index(name) for name in LAW_ROW_FIELDS], dtype=np.int64)
 

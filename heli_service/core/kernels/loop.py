@@ -24,6 +24,7 @@ from heli_service.core.kernels.layout import (
     O_ABORT,
     O_EVENT,
     OUT_WIDTH,
+    OWN_SIGNALS,
     PLUGIN_LAW,
 )
 from heli_service.core.kernels.model import rk4_step
@@ -132,6 +133,7 @@ def closed_loop(
     the sample that reached the funnel is in the run.
     """
     out = state[:OUT_WIDTH]
+    own_signals = plugin.signal_count(law)
     h = period_s / substeps
     n_events = 0
     for i in range(count):
@@ -180,6 +182,9 @@ def closed_loop(
         first_law = len(values)
         for j in range(len(LAW_ROW_SLOTS)):
             row[columns[first_law + j]] = out[LAW_ROW_SLOTS[j]]
+        first_own = first_law + len(LAW_ROW_SLOTS)
+        for j in range(len(OWN_SIGNALS)):
+            row[columns[first_own + j]] = state[OUT_WIDTH + j] if j < own_signals else math.nan
         if abort:
             return i + 1, n_events, LOOP_ABORT
         for _ in range(substeps):

@@ -3,7 +3,7 @@ v per axis; U = sat(v) at the saturation designed for, e, and NaN where the buil
 have their own signals, are written here.
 
 ``law``: slot :data:`~.layout.L_KIND`, the saturation designed for per axis [V], the size of
-the plug-in's own state, then its own parameter floats (its step sees ``law[L_OWN:]``). ``state``: the outputs, then
+the plug-in's own state, how many of its first floats are signals, then its own parameter floats (its step sees ``law[L_OWN:]``). ``state``: the outputs, then
 the plug-in's own state (its step sees ``state[OUT_WIDTH:]``, zeros at the start).
 """
 
@@ -18,7 +18,8 @@ from heli_service.core.kernels.jit import jit
 from heli_service.core.kernels.layout import L_KIND, OUT_WIDTH, PLUGIN_LAW
 
 L_UMAXP, L_UMAXY, L_STATE_SIZE = L_KIND + 1, L_KIND + 2, L_KIND + 3
-L_OWN = L_KIND + 4  #: the first of the plug-in's own parameter slots
+L_SIGNALS = L_KIND + 4  #: how many of its state's first floats are its own signals
+L_OWN = L_KIND + 5  #: the first of the plug-in's own parameter slots
 
 
 @jit
@@ -28,10 +29,23 @@ def outputs(law: np.ndarray, state: np.ndarray, v_p: float, v_y: float, e_p: flo
     write_outputs(state, v_p, v_y, law[L_UMAXP], law[L_UMAXY], e_p, e_y, math.nan, math.nan)
 
 
-def parameters(u_max: tuple[float, float], state_size: int, own: np.ndarray) -> np.ndarray:
+@jit
+def signal_count(law: np.ndarray) -> int:
+    """How many own signals the law ``law`` records (its state's first floats): a plug-in's
+    ``signals``, none for a built-in law."""
+    if int(law[L_KIND]) != PLUGIN_LAW:
+        return 0
+    return int(law[L_SIGNALS])
+
+
+def parameters(
+    u_max: tuple[float, float], state_size: int, own: np.ndarray, signals: int = 0
+) -> np.ndarray:
     """The ``law`` array of a plug-in: the saturation designed for [V], the size of its own
-    state and its own floats."""
-    head = np.array((float(PLUGIN_LAW), float(u_max[0]), float(u_max[1]), float(state_size)))
+    state, how many of its first floats are signals, and its own floats."""
+    head = np.array(
+        (float(PLUGIN_LAW), float(u_max[0]), float(u_max[1]), float(state_size), float(signals))
+    )
     return np.concatenate((head, np.asarray(own, dtype=np.float64).reshape(-1)))
 
 
