@@ -13,8 +13,8 @@ from conftest import assert_one_line_error, heli
 from rerun.chunk import RrdReader
 
 import heli_service
-from heli_service.record.readback import read_run
 from heli_service.core.kernels.layout import OWN_SIGNALS
+from heli_service.record.readback import read_run
 from heli_service.schema import COLUMN, NAMES, UNITS, EventKind
 
 #: what a built-in law's run exports: every signal but the columns of a plug-in's own
