@@ -144,6 +144,47 @@ def compiled_closed_loop(plugin: Any = None):
     return compiled(kernels(plugin).closed_loop, lambda: _warm_closed_loop(_law(plugin)))
 
 
+def _warm_closed_loop_many(law: np.ndarray, count: int = 2) -> tuple:
+    one = _warm_closed_loop(law, count)
+    state, plant_model, plant, ref, period_s, substeps, limits, envelope = one[1:9]
+    from heli_service.core.kernels.metrics import METRIC_SLOTS
+
+    def row(array: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(array, dtype=np.float64).reshape(1, -1)
+
+    return (
+        row(law), row(state), row(plant_model), row(plant), row(ref),
+        np.array([period_s]), np.array([substeps], dtype=np.int64), row(limits),
+        row(envelope), np.array([count], dtype=np.int64), np.full((1, count), np.inf),
+        np.zeros(1), np.full(1, 1e-3), np.ones(1, dtype=np.bool_), np.ones(1, dtype=np.bool_),
+        1, np.zeros((1, 2, METRIC_SLOTS)), np.zeros(1, dtype=np.int64), np.zeros(1, dtype=np.int64),
+    )  # fmt: skip
+
+
+def compiled_closed_loop_many(plugin: Any = None):
+    """The ``closed_loop_many`` of the law's loop (:func:`kernels`): a sweep's chunk of
+    scenarios in one call, on numba's threads, ready to call."""
+    return compiled(kernels(plugin).closed_loop_many, lambda: _warm_closed_loop_many(_law(plugin)))
+
+
+def _warm_metrics() -> tuple:
+    from heli_service.core.kernels.metrics import METRIC_SLOTS
+
+    series = np.zeros(2)
+    return (
+        np.zeros(METRIC_SLOTS), series, series, series, series, series, 0, 0.0, series,
+        series, 1e-3, 1e-3, True, series, True,
+    )  # fmt: skip
+
+
+def compiled_metrics():
+    """:func:`~heli_service.core.kernels.metrics.axis_metrics_into`, ready to call (every
+    run's metrics, at its end: not compiled then, inside a service's stop)."""
+    from heli_service.core.kernels import metrics
+
+    return compiled(metrics.axis_metrics_into, _warm_metrics)
+
+
 def cost_per_sample_s(plugin: Any = None, samples: int = 2000) -> float:
     """Seconds per sample of the law's offline closed loop here and now (a hold at 0 from
     x0 = 0 on the nominal plant, ``samples`` of them, the best of three): what a sweep says
@@ -186,7 +227,7 @@ def law_step(
 """
 
 #: a plain-Python law's loop runs as Python (numba cannot call it)
-_PLAIN = "\n\ndef jit(function):\n    return function\n"
+_PLAIN = "\n\ndef jit(function):\n    return function\n\n\njit_parallel = jit\n"
 
 _LOOPS: dict[str, ModuleType] = {}
 
@@ -238,6 +279,13 @@ def warm_all() -> float:
     or ``heli sweep`` of a fresh clone loads them (~0.4 s) instead of compiling (~6 s).
     Returns the seconds it took."""
     started = time.perf_counter()
-    for ready in (compiled_closed_loop, compiled_law_step_at, compiled_law_step, compiled_rk4_step):
+    for ready in (
+        compiled_closed_loop,
+        compiled_law_step_at,
+        compiled_law_step,
+        compiled_rk4_step,
+        compiled_metrics,
+        compiled_closed_loop_many,
+    ):
         ready()
     return time.perf_counter() - started

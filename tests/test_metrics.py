@@ -279,3 +279,66 @@ def test_a_sample_past_the_funnel_in_force_counts_though_it_re_anchors():
     yaw = run.metrics["yaw"]
     assert yaw["violations_active"] == 4
     assert yaw["time_in_bound_active"] == pytest.approx(1 - 4 / len(t))
+
+
+#: the metrics that are sums over the samples: the compiled pass adds them in sample order,
+#: numpy pairwise, so they agree to rounding; every other metric agrees exactly
+SUMS = frozenset(
+    {"iae", "ise", "itae", "rms_e", "iae_settled", "ise_settled", "itae_settled"}
+    | {"rms_e_settled", "energy"}
+)
+
+
+def _signals(rng, n: int, nan_at: int | None):
+    t = np.arange(n) * TS
+    e = 0.3 * np.exp(-t) * np.cos(7 * t) + 0.002 * rng.standard_normal(n)
+    bound = 0.05 + 0.5 * np.exp(-2 * t) + 0.01 * rng.standard_normal(n)
+    if n:
+        bound[0] = np.inf  # a funnel start
+        bound[n // 2 :: 97] = np.nan  # re-anchors' gaps
+    v = 30 * rng.standard_normal(n)
+    u = np.clip(v, -24, 24)
+    psi = e / np.where(np.isfinite(bound), bound, 1.0)
+    if nan_at is not None and nan_at < n:
+        e[nan_at] = np.nan
+        v[nan_at] = np.nan
+    return t, e, bound, v, u, psi
+
+
+@pytest.mark.parametrize("n", [0, 1, 2, 3, 57, 6000])
+@pytest.mark.parametrize("nan_at", [None, 0, 40])
+def test_the_compiled_metrics_equal_the_numpy_code_they_replaced(n, nan_at):
+    """The compiled pass (core.kernels.metrics) against the numpy implementation it replaced
+    (tests/numpy_metrics.py, vectorised: masks, pairwise sums, np.max): exactly for maxima,
+    fractions, counts, settling time and overshoot, to 1e-12 for the sums; with NaN errors,
+    ∞ and NaN bounds, empty and one-sample runs, settling windows that start at 0, inside and
+    after the run, with and without Ψ and v's decoupling share."""
+    from numpy_metrics import numpy_axis_metrics
+
+    rng = np.random.default_rng(n * 7 + (nan_at or 0))
+    t, e, bound, v, u, psi = _signals(rng, n, nan_at)
+    original = ppc.original_bound(t, 0.01, 1.0, 0.5) if n else np.empty(0)
+    for settle_s, uses_psi, v_cross in (
+        (0.0, True, None),
+        (2.0, False, 0.1 * v),
+        (n * TS + 1.0, True, 0.2 * v),
+    ):
+        args = (t, e, bound, v, u, 3, settle_s)
+        kw = {
+            "original_bound": original,
+            "psi": psi,
+            "period_s": TS,
+            "settling_band_rad": 5e-3,
+            "law_uses_psi": uses_psi,
+            "v_cross": v_cross,
+        }
+        compiled, numpy = axis_metrics(*args, **kw), numpy_axis_metrics(*args, **kw)
+        assert list(compiled) == list(numpy) == list(METRIC_NAMES)
+        for name in METRIC_NAMES:
+            ours, theirs = compiled[name], numpy[name]
+            if math.isnan(theirs):
+                assert math.isnan(ours), (name, ours)
+            elif name in SUMS:
+                assert ours == pytest.approx(theirs, rel=1e-12, abs=1e-300), name
+            else:
+                assert ours == theirs, (name, ours, theirs)

@@ -520,21 +520,10 @@ class _Run:
     def _check_feasible(
         self, controller: Controller, pitch: float, yaw: float, ref: RefSample
     ) -> None:
-        """Infeasible if the law cannot start from the first measurement (before any voltage):
-        conventional PPC outside its funnel at t = 0, or a plug-in law's own start check."""
-        params = controller.params
-        if params.plugin is not None:
-            refusal = params.plugin.refusal(params.plugin_params, pitch, yaw, ref.pitch, ref.yaw)
-            if refusal is not None:
-                raise Infeasible(f"{self.cfg.run.variant} cannot start: {refusal}")
-        outside = controller.start_violations(pitch - ref.pitch, yaw - ref.yaw)
-        if outside:
-            rho0 = controller.params.classic_funnel()[0]
-            where = " and ".join(f"on {axis} is {error:.3f} rad" for axis, error in outside)
-            raise Infeasible(
-                f"{self.cfg.run.variant} cannot start: |e(0)| {where} ≥ rho0 = {rho0:.3f} rad "
-                "(controller.classic.rho0)"
-            )
+        """Infeasible if the law cannot start from the first measurement (before any voltage)."""
+        refusal = start_refusal(controller, pitch, yaw, ref)
+        if refusal is not None:
+            raise Infeasible(refusal)
 
     def _stop_requested(self) -> bool:
         """A stop was asked: True for an e-stop (this sample is still logged, at 0 V)."""
@@ -784,6 +773,26 @@ def run_experiment(
     if progress is not None:
         progress(run.done, run.total)
     return result
+
+
+def start_refusal(controller: Controller, pitch: float, yaw: float, ref: RefSample) -> str | None:
+    """Why the law cannot start from the first measurement ``pitch``, ``yaw`` [rad] and the
+    reference at t = 0 (one line), or None: conventional PPC outside its funnel at t = 0, or
+    a plug-in law's own start check. A sweep asks it too, before a scenario's kernel."""
+    params = controller.params
+    variant = params.variant
+    if params.plugin is not None:
+        refusal = params.plugin.refusal(params.plugin_params, pitch, yaw, ref.pitch, ref.yaw)
+        if refusal is not None:
+            return f"{variant} cannot start: {refusal}"
+    outside = controller.start_violations(pitch - ref.pitch, yaw - ref.yaw)
+    if not outside:
+        return None
+    rho0 = params.classic_funnel()[0]
+    where = " and ".join(f"on {axis} is {error:.3f} rad" for axis, error in outside)
+    return (
+        f"{variant} cannot start: |e(0)| {where} ≥ rho0 = {rho0:.3f} rad (controller.classic.rho0)"
+    )
 
 
 def simulate(cfg: Config) -> RunResult:

@@ -36,7 +36,22 @@ def runs_in_kernel(cfg: Config, driver: Driver, per_sample_taps: bool) -> bool:
         return False
     if cfg.soft_start_s > 0.0:  # the ramped limits are the per-sample loop's
         return False
-    r = driver.realism
+    return _ideal(driver.realism)
+
+
+def kernel_can_run(cfg: Config) -> bool:
+    """From the config alone: an offline run of ``cfg`` would run in the kernel (the simulator,
+    ideal, no soft start), as a sweep plans it."""
+    from heli_service.schema import PlantKind
+
+    plant = cfg.plant
+    if plant.kind is not PlantKind.SIM or cfg.soft_start_s > 0.0:
+        return False
+    return _ideal(plant.realism.build(plant.calibration))
+
+
+def _ideal(r) -> bool:
+    """No realism that needs Python (the kernel's plant is the ideal one)."""
     return not (
         r.quantize
         or r.velocity != "true"

@@ -59,6 +59,9 @@ class ChunkJob:
     base_data: dict[str, Any]  #: the base config's ``model_dump(mode="json")``
     keys: tuple[str, ...]
     tasks: tuple[Task, ...]
+    #: numba threads the chunk's compiled call may use (1 in a pool or Dask worker, which
+    #: runs beside others; every core when the sweep's own process runs the chunks)
+    threads: int = 1
 
 
 @dataclass(frozen=True, slots=True)
@@ -71,18 +74,40 @@ class ChunkDone:
 
 
 def run_chunk(job: ChunkJob) -> ChunkDone:
-    """Run every task of ``job`` (in a worker process, local or Dask) and return their rows."""
-    rows: list[dict[str, Any]] = []
-    walls: list[float] = []
-    for task in job.tasks:
+    """Run every task of ``job`` (in a worker process, local or Dask, or the sweep's own) and
+    return their rows, in the job's order: the scenarios ``heli run`` would run in the kernel
+    in one compiled call (:mod:`heli_service.sweep.batch`, each one's wall time its share of
+    the call's by samples), the others one by one."""
+    from heli_service.sweep import batch
+
+    rows: list[dict[str, Any] | None] = [None] * len(job.tasks)
+    walls = [0.0] * len(job.tasks)
+    together: list[tuple[int, batch.Scenario]] = []
+    for i, task in enumerate(job.tasks):
         cfg = scenario_config(job.base_data, job.keys, task.values, task.variant)
         start = time.perf_counter()
-        row = run_scenario(cfg)
-        walls.append(time.perf_counter() - start)
+        scenario = batch.prepare(cfg)
+        if scenario is not None:
+            together.append((i, scenario))
+            walls[i] = time.perf_counter() - start
+            continue
+        rows[i] = run_scenario(cfg)
+        walls[i] = time.perf_counter() - start
+    if together:
+        start = time.perf_counter()
+        made = batch.run_many([s for _, s in together], job.threads)
+        wall = time.perf_counter() - start
+        total = sum(s.count for _, s in together) or 1
+        for (i, scenario), row in zip(together, made, strict=True):
+            rows[i] = row
+            walls[i] += wall * scenario.count / total
+    done: list[dict[str, Any]] = []
+    for task, made_row in zip(job.tasks, rows, strict=True):
+        assert made_row is not None
         head: dict[str, Any] = {"scenario": task.scenario, "variant": task.variant}
         head.update(zip(job.keys, task.values, strict=True))
-        rows.append({**head, **row})
-    return ChunkDone(job.index, rows, walls)
+        done.append({**head, **made_row})
+    return ChunkDone(job.index, done, walls)
 
 
 def chunk_jobs(

@@ -7,7 +7,10 @@ the chunk comes back, so an interrupted sweep keeps every finished chunk and ``-
 only the others. The results table is the chunks in plan order: the same whichever workers ran
 them, in whatever order they finished.
 
-Local workers are a :class:`multiprocessing.pool.Pool` (spawned processes that ignore Ctrl-C,
+A sweep whose every task runs in the compiled chunk (:mod:`heli_service.sweep.batch`: the
+built-in laws and compiled plug-ins on the ideal simulator) runs its chunks in its own process,
+each chunk one kernel call on every core (numba's threads): no worker processes to start.
+Otherwise local workers are a :class:`multiprocessing.pool.Pool` (spawned processes that ignore Ctrl-C,
 so the parent alone decides what an interrupt keeps, and that ``terminate`` stops at once; a
 ``concurrent.futures`` pool cannot drop a running task): no dependency beyond the standard
 library and ~1 s to start, where a Dask ``LocalCluster`` adds a scheduler and nanny
@@ -22,7 +25,7 @@ import os
 import signal
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -50,6 +53,9 @@ class Plan:
     variants: list[str]
     chunk_size: int
     scenarios: list[list[Value]]  #: one list of values per scenario, in ``keys`` order
+    #: every task would run in the compiled chunk (sweep.batch.fits), as make_plan found;
+    #: None: not looked at (a stored plan, resumed). Not stored: it follows from the rest.
+    batched: bool | None = field(default=None, compare=False)
 
     @property
     def keys(self) -> list[str]:
@@ -74,7 +80,17 @@ class Plan:
 
     def to_json(self) -> dict[str, Any]:
         """Plain data, as stored."""
-        return {"version": PLAN_VERSION, **asdict(self)}
+        data = asdict(self)
+        data.pop("batched")
+        return {"version": PLAN_VERSION, **data}
+
+    def all_batched(self) -> bool:
+        """Every task would run in the compiled chunk (:func:`heli_service.sweep.batch.fits`)."""
+        if self.batched is None:
+            from heli_service.sweep.batch import fits
+
+            return all(fits(self.config(task)) for task in self.tasks())
+        return self.batched
 
     @classmethod
     def from_json(cls, data: dict[str, Any]) -> Plan:
@@ -102,6 +118,7 @@ def make_plan(
     """Parse and check a sweep (every scenario × variant config is validated and checked for
     a safe start now, so a bad value is one line before anything runs)."""
     from heli_service.run.safety import check_start
+    from heli_service.sweep.batch import fits
 
     check_base(base)
     if not vary_items:
@@ -125,6 +142,7 @@ def make_plan(
         size,
         scenarios,
     )
+    batched = True
     for task in plan.tasks():
         cfg = plan.config(task)
         try:
@@ -132,7 +150,8 @@ def make_plan(
         except ConfigError as exc:
             shown = ", ".join(f"{k}={v}" for k, v in zip(keys, task.values, strict=True))
             raise ConfigError(f"--vary {shown}: {exc}") from None
-    return plan
+        batched = batched and fits(cfg)
+    return replace(plan, batched=batched)
 
 
 class SweepDir:
@@ -267,6 +286,14 @@ def _local(jobs: Sequence[ChunkJob], workers: int) -> Iterator[Iterator[ChunkDon
 
 
 @contextmanager
+def _in_process(jobs: Sequence[ChunkJob], workers: int) -> Iterator[Iterator[ChunkDone]]:
+    """Every chunk in this process, one after the other, each one compiled call on
+    ``workers`` of numba's threads: no worker processes to start (each would import the
+    package and load the kernels again). A Ctrl-C is taken between chunks."""
+    yield (run_chunk(replace(job, threads=workers)) for job in jobs)
+
+
+@contextmanager
 def _dask(jobs: Sequence[ChunkJob], address: str) -> Iterator[Iterator[ChunkDone]]:
     try:
         from distributed import Client, as_completed
@@ -310,14 +337,21 @@ def _unreachable(address: str) -> str | None:
 
 @contextmanager
 def chunk_results(
-    jobs: Sequence[ChunkJob], scheduler: str | None = None, workers: int | None = None
+    jobs: Sequence[ChunkJob],
+    scheduler: str | None = None,
+    workers: int | None = None,
+    in_process: bool = False,
 ) -> Iterator[Iterator[ChunkDone]]:
-    """Run ``jobs`` and hand back each finished chunk as it finishes: on ``workers`` local
-    processes (default all cores), or on the Dask cluster at ``scheduler``."""
+    """Run ``jobs`` and hand back each finished chunk as it finishes: with ``in_process``
+    (every task runs in the compiled chunk) here, on ``workers`` of numba's threads; else on
+    ``workers`` local processes (default all cores), or on the Dask cluster at ``scheduler``."""
     if not jobs:
         yield iter(())
     elif scheduler:
         with _dask(jobs, scheduler) as done:
+            yield done
+    elif in_process:
+        with _in_process(jobs, workers or local_workers()) as done:
             yield done
     else:
         with _local(jobs, workers or local_workers()) as done:
@@ -337,7 +371,8 @@ def run_pending(
     have = folder.done()
     jobs = [job for job in plan.jobs() if job.index not in have]
     ran: list[ChunkDone] = []
-    with chunk_results(jobs, scheduler, workers) as finished:
+    in_process = scheduler is None and plan.all_batched()
+    with chunk_results(jobs, scheduler, workers, in_process) as finished:
         for done in finished:
             folder.write_chunk(done)
             ran.append(done)

@@ -39,3 +39,5 @@ numba.config.CACHE_DIR = str(cache_dir())  # type: ignore[attr-defined]
 
 #: nopython, cached on disk in :func:`cache_dir`
 jit = numba.njit(cache=True)
+#: the same, with ``numba.prange`` loops run on numba's threads
+jit_parallel = numba.njit(cache=True, parallel=True)

@@ -125,3 +125,17 @@ class ClassicTransform(NamedTuple):
     z1: float  #: atanh ẽ = ½ ln((1 + ẽ)/(1 − ẽ)), the transformed error
     rho1: float  #: ∂z1/∂e = 1/(ρ(1 − ẽ²)) [1/rad]
     rho2: float  #: ∂z1/∂t at fixed e = −ẽ ρ̇/(ρ(1 − ẽ²)) [1/s]
+
+
+# -- what the metrics kernel writes (heli_service.core.metrics names and documents them) -------
+#: the order of the per-axis metrics in the kernel's output (core.metrics.METRIC_TABLE's, which
+#: checks it at import)
+METRIC_FIELDS = (
+    "iae", "ise", "itae", "max_abs_e", "rms_e",
+    "iae_settled", "ise_settled", "itae_settled", "max_abs_e_settled", "rms_e_settled",
+    "max_abs_e_final", "settling_time_s", "overshoot",
+    "time_in_bound", "violations", "time_in_bound_active", "violations_active",
+    "max_abs_psi", "funnel_events", "energy", "saturated_fraction",
+    "max_abs_v", "max_abs_u", "max_abs_v_cross",
+)  # fmt: skip
+OUTCOME_WINDOW_S = 5.0  #: ``max_abs_e_final`` looks at the run's last this many seconds [s]

@@ -11,10 +11,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import prange
 
 from heli_service.core.kernels import builtin, plugin
-from heli_service.core.kernels.jit import jit
+from heli_service.core.kernels.jit import jit, jit_parallel
 from heli_service.core.kernels.layout import (
+    EVENT_WIDTH,
     L_KIND,
     LAW_ROW_SLOTS,
     LOOP_ABORT,
@@ -26,7 +28,9 @@ from heli_service.core.kernels.layout import (
     OUT_WIDTH,
     OWN_SIGNALS,
     PLUGIN_LAW,
+    ROW_FIELDS,
 )
+from heli_service.core.kernels.metrics import axis_metrics_into
 from heli_service.core.kernels.model import rk4_step
 from heli_service.core.kernels.reference import reference_at
 
@@ -193,6 +197,111 @@ def closed_loop(
             )
         plant[0], plant[1], plant[2], plant[3] = pitch, yaw, pitch_rate, yaw_rate
     return count, n_events, LOOP_DONE
+
+
+# -- many scenarios at once: a sweep's chunk, reduced to its metrics in the kernel -------------
+
+BATCH_BLOCK = 1000  #: samples per closed_loop call within a scenario (as an offline run's)
+#: the columns a scenario's metrics read, in its buffer: closed_loop writes every other field
+#: of ROW_FIELDS to column 0, which nothing reads (a scenario's buffer stays small)
+_KEPT = (
+    "time_s", "e_pitch", "e_yaw", "bound_pitch", "bound_yaw", "v_pitch", "v_yaw",
+    "u_pitch", "u_yaw", "psi_pitch", "psi_yaw", "v_cross_pitch", "v_cross_yaw",
+)  # fmt: skip
+_BUFFER_COLUMNS = np.array(
+    [1 + _KEPT.index(name) if name in _KEPT else 0 for name in ROW_FIELDS], dtype=np.int64
+)
+_BUFFER_WIDTH = 1 + len(_KEPT)
+_T = 1 + _KEPT.index("time_s")
+_E = (1 + _KEPT.index("e_pitch"), 1 + _KEPT.index("e_yaw"))
+_BOUND = (1 + _KEPT.index("bound_pitch"), 1 + _KEPT.index("bound_yaw"))
+_V = (1 + _KEPT.index("v_pitch"), 1 + _KEPT.index("v_yaw"))
+_U = (1 + _KEPT.index("u_pitch"), 1 + _KEPT.index("u_yaw"))
+_PSI = (1 + _KEPT.index("psi_pitch"), 1 + _KEPT.index("psi_yaw"))
+_V_CROSS = (1 + _KEPT.index("v_cross_pitch"), 1 + _KEPT.index("v_cross_yaw"))
+
+
+@jit_parallel
+def closed_loop_many(
+    laws: np.ndarray,
+    states: np.ndarray,
+    plant_models: np.ndarray,
+    plants: np.ndarray,
+    refs: np.ndarray,
+    periods_s: np.ndarray,
+    substeps: np.ndarray,
+    limits: np.ndarray,
+    envelopes: np.ndarray,
+    counts: np.ndarray,
+    originals: np.ndarray,
+    settle_s: np.ndarray,
+    bands_rad: np.ndarray,
+    funnel: np.ndarray,
+    uses_psi: np.ndarray,
+    workers: int,
+    metrics: np.ndarray,
+    done: np.ndarray,
+    status: np.ndarray,
+) -> None:
+    """Scenario i of each array (row i: its law, its law's initial state, its plant model and
+    x0, its encoded reference, period [s], RK4 substeps, clamp [V], envelope [rad], samples)
+    run as :func:`closed_loop` runs it in an offline run, on ``workers`` of numba's threads
+    (each its share of the scenarios, in one buffer it reuses), and reduced in the kernel:
+    ``metrics[i, axis]`` gets the axis's metrics over the samples it ran
+    (:func:`~.metrics.axis_metrics_into`, against the original funnel ``originals[i]``,
+    settling from ``settle_s[i]`` [s] within ``bands_rad[i]``), ``done[i]`` those samples,
+    ``status[i]`` how the run ended (LOOP_*). A law without a ``funnel`` is measured as a
+    run's metrics measure it: no bound, no Ψ, its funnel metrics the caller's to drop.
+    Nothing of the trajectories comes back."""
+    m = laws.shape[0]
+    longest = 0
+    for i in range(m):
+        longest = max(longest, counts[i])
+    for worker in prange(workers):
+        rows = np.empty((longest, _BUFFER_WIDTH))
+        events = np.empty((2 * BATCH_BLOCK, EVENT_WIDTH))
+        funnel_events = np.zeros(2, dtype=np.int64)
+        for i in range(worker, m, workers):
+            count = counts[i]
+            state = states[i].copy()
+            plant = plants[i].copy()
+            funnel_events[:] = 0
+            first = 0
+            ended = LOOP_DONE
+            while first < count:
+                block = min(BATCH_BLOCK, count - first)
+                k, n_events, ended = closed_loop(
+                    laws[i], state, plant_models[i], plant, refs[i], periods_s[i],
+                    substeps[i], limits[i], envelopes[i], first, block,
+                    rows[first : first + block], _BUFFER_COLUMNS, events,
+                )  # fmt: skip
+                for j in range(n_events):
+                    funnel_events[int(events[j, 1])] += 1
+                first += k
+                if ended != LOOP_DONE:
+                    break
+            done[i] = first
+            status[i] = ended
+            ran = rows[:first]
+            t = ran[:, _T].copy()
+            nothing = np.full(first, math.nan)
+            for axis in range(2):
+                e = ran[:, _E[axis]].copy()
+                v = ran[:, _V[axis]].copy()
+                u = ran[:, _U[axis]].copy()
+                if funnel[i]:
+                    axis_metrics_into(
+                        metrics[i, axis], t, e, ran[:, _BOUND[axis]].copy(), v, u,
+                        funnel_events[axis], settle_s[i], originals[i, :first].copy(),
+                        ran[:, _PSI[axis]].copy(), periods_s[i], bands_rad[i], uses_psi[i],
+                        ran[:, _V_CROSS[axis]].copy(), True,
+                    )  # fmt: skip
+                else:
+                    axis_metrics_into(
+                        metrics[i, axis], t, e, nothing, v, u, 0, settle_s[i],
+                        np.full(first, math.inf), nothing, periods_s[i], bands_rad[i], True,
+                        nothing[:0], False,
+                    )  # fmt: skip
 
 
 # -- the arrays the kernels take, from the typed parameters (plain Python) ----------------------

@@ -15,18 +15,24 @@ import math
 import numpy as np
 
 from heli_service.core.kernels.jit import jit
+from heli_service.core.kernels.layout import METRIC_FIELDS, OUTCOME_WINDOW_S
 
-#: the slots of :func:`axis_metrics_into`'s output, in METRIC_NAMES' order
-(
-    M_IAE, M_ISE, M_ITAE, M_MAX_ABS_E, M_RMS_E,
-    M_IAE_SETTLED, M_ISE_SETTLED, M_ITAE_SETTLED, M_MAX_ABS_E_SETTLED, M_RMS_E_SETTLED,
-    M_MAX_ABS_E_FINAL, M_SETTLING_TIME_S, M_OVERSHOOT,
-    M_TIME_IN_BOUND, M_VIOLATIONS, M_TIME_IN_BOUND_ACTIVE, M_VIOLATIONS_ACTIVE,
-    M_MAX_ABS_PSI, M_FUNNEL_EVENTS, M_ENERGY, M_SATURATED_FRACTION,
-    M_MAX_ABS_V, M_MAX_ABS_U, M_MAX_ABS_V_CROSS,
-) = range(24)  # fmt: skip
-METRIC_SLOTS = 24
-OUTCOME_WINDOW_S = 5.0  #: ``max_abs_e_final`` looks at the run's last this many seconds
+#: the slots of :func:`axis_metrics_into`'s output (layout.METRIC_FIELDS' order)
+_SLOT = {name: i for i, name in enumerate(METRIC_FIELDS)}
+M_IAE, M_ISE, M_ITAE = _SLOT["iae"], _SLOT["ise"], _SLOT["itae"]
+M_MAX_ABS_E, M_RMS_E = _SLOT["max_abs_e"], _SLOT["rms_e"]
+M_IAE_SETTLED, M_ISE_SETTLED = _SLOT["iae_settled"], _SLOT["ise_settled"]
+M_ITAE_SETTLED, M_MAX_ABS_E_SETTLED = _SLOT["itae_settled"], _SLOT["max_abs_e_settled"]
+M_RMS_E_SETTLED, M_MAX_ABS_E_FINAL = _SLOT["rms_e_settled"], _SLOT["max_abs_e_final"]
+M_SETTLING_TIME_S, M_OVERSHOOT = _SLOT["settling_time_s"], _SLOT["overshoot"]
+M_TIME_IN_BOUND, M_VIOLATIONS = _SLOT["time_in_bound"], _SLOT["violations"]
+M_TIME_IN_BOUND_ACTIVE = _SLOT["time_in_bound_active"]
+M_VIOLATIONS_ACTIVE = _SLOT["violations_active"]
+M_MAX_ABS_PSI, M_FUNNEL_EVENTS = _SLOT["max_abs_psi"], _SLOT["funnel_events"]
+M_ENERGY, M_SATURATED_FRACTION = _SLOT["energy"], _SLOT["saturated_fraction"]
+M_MAX_ABS_V, M_MAX_ABS_U = _SLOT["max_abs_v"], _SLOT["max_abs_u"]
+M_MAX_ABS_V_CROSS = _SLOT["max_abs_v_cross"]
+METRIC_SLOTS = len(METRIC_FIELDS)
 _SATURATED_BY_V = 1e-9  #: U ≠ v by more than this [V]: a saturated sample
 _BIGGEST = np.finfo(np.float64).max  #: what numpy's nan_to_num makes of +∞
 
@@ -151,8 +157,10 @@ def axis_metrics_into(
         elif not was_out:
             violations += 1
         was_out = outside
-        active = bound[i]  # as numpy's nan_to_num(nan=∞): NaN → ∞ → the largest float
-        if active != active or active == math.inf:
+        active = bound[i]  # as numpy's nan_to_num(nan=∞): NaN → ∞, ±∞ → ± the largest float
+        if active != active:
+            active = math.inf
+        elif active == math.inf:
             active = _BIGGEST
         elif active == -math.inf:
             active = -_BIGGEST
