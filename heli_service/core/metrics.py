@@ -203,7 +203,8 @@ def axis_metrics(
         v_cross is not None,
     )
     return {
-        name: int(value) if name in _COUNTS else float(value)
+        # NaN as math.nan itself: two runs' metrics with the same NaN compare equal
+        name: int(value) if name in _COUNTS else (value if value == value else math.nan)
         for name, value in zip(METRIC_NAMES, out.tolist(), strict=True)
     }
 
