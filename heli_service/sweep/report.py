@@ -41,21 +41,18 @@ def write_map(
     each point coloured by its outcome (the worst by ``OUTCOME_RANK`` when other keys vary too:
     a cell is infeasible only where no run started), outlined in black when a run there left
     its original funnel (DESIGN §9: the claim's funnel)."""
-    import matplotlib
+    # the object API: no pyplot (its import alone was 0.65 s of a sweep's 2 s of drawing)
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
 
     from heli_service.sweep.results import breaches
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
 
     x_key = keys[0]
     y_key = keys[1] if len(keys) > 1 else None
     xs, x_names = _axis_values([r[x_key] for r in rows])
     ys, y_names = _axis_values([r[y_key] for r in rows]) if y_key else ([0.0] * len(rows), None)
-    fig, axes = plt.subplots(
-        1, len(variants), figsize=(3.2 * len(variants) + 0.6, 3.4), squeeze=False, sharey=True
-    )
+    fig = Figure(figsize=(max(3.2 * len(variants) + 0.6, 6.4), 3.4))  # room for the legend
+    axes = fig.subplots(1, len(variants), squeeze=False, sharey=True)
     for ax, variant in zip(axes[0], variants, strict=True):
         cell: dict[tuple[float, float], Outcome] = {}
         breached: set[tuple[float, float]] = set()
@@ -103,11 +100,12 @@ def write_map(
             label="outlined: left the original funnel",
         )
     )  # fmt: skip
-    fig.legend(handles=handles, loc="lower center", ncol=5, fontsize=8, frameon=False)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    # one panel has no room for the legend on one line: two lines under it
+    columns = 5 if len(variants) > 1 else 3
+    fig.legend(handles=handles, loc="lower center", ncol=columns, fontsize=8, frameon=False)
+    fig.tight_layout(rect=(0, 0.08 if len(variants) > 1 else 0.15, 1, 1))
     tmp = path.with_name(path.name + ".tmp.png")
     fig.savefig(tmp, dpi=130)
-    plt.close(fig)
     tmp.replace(path)
     return path
 
