@@ -106,9 +106,13 @@ def test_a_stalled_or_killed_recorder_leaves_the_service_answering(tmp_path, cli
         print(f"{how.name}: stop answered in {took:.3f} s; last run {last}")
         assert last["status"] == "stopped" and last["samples"] > 1000
         assert "recording lost at" in last["reason"], last
-        # killing it cost the loop nothing (the loop's thread waited for the stopped process
-        # there: 15 misses in a row, lateness up to 15 ms; now 0 in 3 of 3)
-        assert last["deadline_misses"] <= 3, last
+        # killing it cost the loop nothing: the loop never waited on it. When its thread
+        # waited for the stopped process, a sample was 15 ms late (15 misses in a row). The
+        # count of misses cannot tell that apart on this VM: a quiet run beside no kill and no
+        # command missed 0-15 deadlines of 3500 (2026-12-24, hypervisor jitter, each sample
+        # at most 2.8 ms late); how late the latest sample was can.
+        assert last["loop"]["lateness_max_s"] < 0.010, last["loop"]
+        assert last["deadline_misses"] < 0.01 * last["samples"], last
         cause = "stalled" if how is signal.SIGSTOP else "killed (SIGKILL)"
         assert cause in last["reason"], last
         partial = Path(last["recording"])
