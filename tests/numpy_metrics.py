@@ -94,34 +94,7 @@ def numpy_axis_metrics(
     law_uses_psi: bool = True,
     v_cross: np.ndarray | None = None,
 ) -> dict[str, float]:
-    """The :data:`METRIC_NAMES` of one axis, in that order.
-
-    Parameters
-    ----------
-    time_s, error:
-        The samples' times [s] (the run's clock, from 0) and e [rad].
-    bound:
-        The funnel in force I [rad], as recorded: ∞ (or NaN) at a funnel start.
-    v, u:
-        The control before saturation and the control applied [V].
-    funnel_events:
-        Funnel events of the axis, as counted by the caller.
-    settle_s:
-        The ``*_settled`` metrics look at t ≥ t0 + settle_s [s].
-    original_bound:
-        I(ω(t)) of the run's original funnel [rad] at each sample (∞ at t = 0).
-    psi:
-        Ψ as the law computed it (|Ψ| < 1 inside the funnel in force).
-    period_s:
-        The sample period Ts [s]: how long the last sample's U is held.
-    settling_band_rad:
-        The band of ``settling_time_s`` [rad].
-    law_uses_psi:
-        The law works on Ψ (global PPC; conventional PPC records e/ρ there); False for the
-        ablation, whose closest approach to the funnel is max |e|/I.
-    v_cross:
-        The decoupling share of v [V] (None, or NaN: a recording from before it was recorded).
-    """
+    """heli_service.core.metrics.axis_metrics, as numpy computed it (same arguments)."""
     t = np.asarray(time_s, dtype=float)
     e = np.asarray(error, dtype=float)
     u = np.asarray(u, dtype=float)
