@@ -167,24 +167,6 @@ def compiled_closed_loop_many(plugin: Any = None):
     return compiled(kernels(plugin).closed_loop_many, lambda: _warm_closed_loop_many(_law(plugin)))
 
 
-def _warm_metrics() -> tuple:
-    from heli_service.core.kernels.metrics import METRIC_SLOTS
-
-    series = np.zeros(2)
-    return (
-        np.zeros(METRIC_SLOTS), series, series, series, series, series, 0, 0.0, series,
-        series, 1e-3, 1e-3, True, series, True,
-    )  # fmt: skip
-
-
-def compiled_metrics():
-    """:func:`~heli_service.core.kernels.metrics.axis_metrics_into`, ready to call (every
-    run's metrics, at its end: not compiled then, inside a service's stop)."""
-    from heli_service.core.kernels import metrics
-
-    return compiled(metrics.axis_metrics_into, _warm_metrics)
-
-
 def cost_per_sample_s(plugin: Any = None, samples: int = 2000) -> float:
     """Seconds per sample of the law's offline closed loop here and now (a hold at 0 from
     x0 = 0 on the nominal plant, ``samples`` of them, the best of three): what a sweep says
@@ -284,7 +266,6 @@ def warm_all() -> float:
         compiled_law_step_at,
         compiled_law_step,
         compiled_rk4_step,
-        compiled_metrics,
         compiled_closed_loop_many,
     ):
         ready()

@@ -307,13 +307,12 @@ def _signals(rng, n: int, nan_at: int | None):
 
 @pytest.mark.parametrize("n", [0, 1, 2, 3, 57, 6000])
 @pytest.mark.parametrize("nan_at", [None, 0, 40])
-def test_the_compiled_metrics_equal_the_numpy_code_they_replaced(n, nan_at):
-    """The compiled pass (core.kernels.metrics) against the numpy implementation it replaced
-    (tests/numpy_metrics.py, vectorised: masks, pairwise sums, np.max): exactly for maxima,
+def test_the_compiled_metrics_equal_the_numpy_ones(n, nan_at):
+    """A sweep kernel's metrics (core.kernels.metrics, one loop over the samples) against
+    core.metrics.axis_metrics (numpy, vectorised: masks, pairwise sums, np.max): exactly for maxima,
     fractions, counts, settling time and overshoot, to 1e-12 for the sums; with NaN errors,
     ∞ and NaN bounds, empty and one-sample runs, settling windows that start at 0, inside and
     after the run, with and without Ψ and v's decoupling share."""
-    from numpy_metrics import numpy_axis_metrics
 
     rng = np.random.default_rng(n * 7 + (nan_at or 0))
     t, e, bound, v, u, psi = _signals(rng, n, nan_at)
@@ -332,7 +331,7 @@ def test_the_compiled_metrics_equal_the_numpy_code_they_replaced(n, nan_at):
             "law_uses_psi": uses_psi,
             "v_cross": v_cross,
         }
-        compiled, numpy = axis_metrics(*args, **kw), numpy_axis_metrics(*args, **kw)
+        compiled, numpy = _compiled_axis_metrics(*args, **kw), axis_metrics(*args, **kw)
         assert list(compiled) == list(numpy) == list(METRIC_NAMES)
         for name in METRIC_NAMES:
             ours, theirs = compiled[name], numpy[name]
@@ -342,3 +341,21 @@ def test_the_compiled_metrics_equal_the_numpy_code_they_replaced(n, nan_at):
                 assert ours == pytest.approx(theirs, rel=1e-12, abs=1e-300), name
             else:
                 assert ours == theirs, (name, ours, theirs)
+
+
+def _compiled_axis_metrics(time_s, error, bound, v, u, funnel_events, settle_s, **kw):
+    """core.kernels.metrics.axis_metrics_into, called as axis_metrics is."""
+    from heli_service.core.kernels.metrics import METRIC_SLOTS, axis_metrics_into
+
+    def floats(values):
+        return np.ascontiguousarray(values, dtype=np.float64)
+
+    out = np.empty(METRIC_SLOTS)
+    v_cross = kw["v_cross"]
+    axis_metrics_into(
+        out, floats(time_s), floats(error), floats(bound), floats(v), floats(u),
+        int(funnel_events), float(settle_s), floats(kw["original_bound"]), floats(kw["psi"]),
+        float(kw["period_s"]), float(kw["settling_band_rad"]), bool(kw["law_uses_psi"]),
+        floats(() if v_cross is None else v_cross), v_cross is not None,
+    )  # fmt: skip
+    return dict(zip(METRIC_NAMES, out.tolist(), strict=True))

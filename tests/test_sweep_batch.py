@@ -1,7 +1,7 @@
 """A sweep's chunk in one compiled call (heli_service.sweep.batch) gives every scenario the row
 the per-scenario path gives it (:func:`heli_service.sweep.engine.run_scenario`: the run
-``heli run`` makes): every metric, the status, the outcome and the samples, exactly, for every
-law and every way a run ends; and the scenarios the kernel cannot run take that path.
+``heli run`` makes): the status, the outcome, the samples and every metric exactly, but for
+the sums (to 1e-12), for every law and every way a run ends; and the scenarios the kernel cannot run take that path.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ import sys
 
 import pytest
 from conftest import MISMATCH_TOML
+from test_metrics import SUMS
 from test_offline import CASES, HOSTILE
 
 from heli_service import config
@@ -30,10 +31,14 @@ EVERY = {**{k: v for k, v in CASES.items() if k != "infeasible"}, **LAWS}
 
 
 def _same(ours: dict, theirs: dict, case: str = "") -> None:
+    """Field for field; the sums among the metrics to 1e-12 (the kernel adds them in sample
+    order, numpy pairwise), every other field exactly."""
     assert list(ours) == list(theirs), case
     for key, value in theirs.items():
         if isinstance(value, float) and math.isnan(value):
             assert isinstance(ours[key], float) and math.isnan(ours[key]), (case, key)
+        elif key.split(".")[-1] in SUMS:
+            assert ours[key] == pytest.approx(value, rel=1e-12, abs=1e-300), (case, key)
         else:
             assert ours[key] == value, (case, key, ours[key], value)
 

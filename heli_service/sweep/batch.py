@@ -5,8 +5,9 @@ so that only a row per scenario comes back.
 A scenario runs here when ``heli run`` would run it in the kernel too: offline, the ideal
 simulator (no realism that needs Python, no soft start), a compiled law, and a start the law
 accepts. Its row is then the row :func:`heli_service.sweep.engine.run_scenario` gives it: the
-same closed loop, the same samples, the same metrics code (the compiled pass every run's
-metrics take), the same status; ``tests/test_sweep_batch.py`` checks every field. Any other
+same closed loop, the same samples, the same status and outcome, the metrics of
+:mod:`heli_service.core.kernels.metrics` (the kernel's twin of core.metrics: equal but for the
+sums, to 1e-12); ``tests/test_sweep_batch.py`` checks every field. Any other
 scenario (an infeasible start, a plain-Python law, realism) takes the per-scenario path.
 """
 
