@@ -603,6 +603,9 @@ def test_a_closed_loop_run_on_the_fake_card():
 # --- the card is the clock ---------------------------------------------------------------------
 
 
+#: Up to two reruns: a 4 s real-time run here once missed 147 deadlines (over the budget of
+#: 100) to the VM's own stalls (2026-12-24); a loop the card does not pace drifts in every run.
+@pytest.mark.flaky(reruns=2)
 @pytest.mark.parametrize("ppm", [1000.0, -1000.0])
 def test_the_card_alone_paces_the_loop_whatever_its_crystal(ppm, monkeypatch):
     """A card 1000 ppm fast or slow (the phase between its clock and the host's walks a whole

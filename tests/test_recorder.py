@@ -71,6 +71,10 @@ def wait_running(session, samples: int = 500) -> dict:
     raise AssertionError("the run did not get going")
 
 
+#: Up to two reruns: on this 2-vCPU VM a quiet run (no kill, no command) had a sample 10.4 ms
+#: late and 15 misses of 3500 (2026-12-24, the hypervisor's own stalls), while the defect this
+#: guards against (the loop waiting on the stopped recorder) is the same in every run.
+@pytest.mark.flaky(reruns=2)
 @pytest.mark.parametrize("how", [signal.SIGSTOP, signal.SIGKILL], ids=["sigstop", "sigkill"])
 def test_a_stalled_or_killed_recorder_leaves_the_service_answering(tmp_path, cli_env, how):
     with serving(tmp_path / "recordings") as (proc, session, _):
