@@ -75,7 +75,6 @@ def fits(cfg: Config) -> bool:
 def prepare(cfg: Config) -> Scenario | None:
     """The kernel's arrays of the scenario ``cfg`` (offline, as ``simulate`` runs it), or None
     when it takes the per-scenario path."""
-    from heli_service.compiled import kernels
     from heli_service.core.kernels import loop
     from heli_service.core.kernels.model import model_array
     from heli_service.errors import ConfigError
@@ -103,7 +102,6 @@ def prepare(cfg: Config) -> Scenario | None:
     first = plant.read()
     if start_refusal(controller, first.pitch, first.yaw, reference.at(0.0)) is not None:
         return None  # infeasible: no sample to run; the per-scenario path records it so
-    kernels(params.plugin)  # the law's loop module, loaded once per process
     count = round(cfg.run.duration_s * cfg.run.rate_hz)
     law = law_of(cfg.run.variant)
     lim = plant.limits
@@ -184,8 +182,9 @@ def run_many(scenarios: Sequence[Scenario], threads: int = 1) -> list[dict[str, 
 
 
 def _row(scenario: Scenario, metrics: np.ndarray, samples: int, status: Status) -> dict[str, Any]:
-    """A scenario's row as :func:`heli_service.sweep.engine.result_row` makes a run's."""
+    """A scenario's row, as :func:`heli_service.sweep.engine.result_row` makes a run's."""
     from heli_service.run.result import run_outcome
+    from heli_service.sweep.engine import row_of
 
     per_axis: dict[str, dict[str, float]] = {}
     for a, axis in enumerate(AXES):
@@ -193,12 +192,4 @@ def _row(scenario: Scenario, metrics: np.ndarray, samples: int, status: Status) 
         if not scenario.funnel:  # a law without a funnel has none of its metrics
             values = {k: v for k, v in values.items() if k not in FUNNEL_METRICS}
         per_axis[axis] = values
-    row: dict[str, Any] = {
-        "outcome": str(run_outcome(per_axis, status)),
-        "status": str(status),
-        "samples": samples,
-    }
-    for axis in AXES:
-        for name in METRIC_NAMES:
-            row[f"{axis}.{name}"] = float(per_axis[axis].get(name, math.nan))
-    return row
+    return row_of(run_outcome(per_axis, status), status, samples, per_axis)

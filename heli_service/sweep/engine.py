@@ -25,15 +25,19 @@ from heli_service.sweep.spec import Value, scenario_config
 
 
 def result_row(result: RunResult) -> dict[str, Any]:
-    """A run's row: ``outcome``, ``status``, ``samples`` and ``<axis>.<metric>`` per axis."""
-    row: dict[str, Any] = {
-        "outcome": str(result.outcome),
-        "status": str(result.status),
-        "samples": len(result.samples),
-    }
+    """A run's row (:func:`row_of`)."""
+    return row_of(result.outcome, result.status, len(result.samples), result.metrics)
+
+
+def row_of(
+    outcome: str, status: str, samples: int, metrics: dict[str, dict[str, float]]
+) -> dict[str, Any]:
+    """A row of the results table: ``outcome``, ``status``, ``samples`` and
+    ``<axis>.<metric>`` per axis (a per-scenario run's, or a compiled chunk's scenario)."""
+    row: dict[str, Any] = {"outcome": str(outcome), "status": str(status), "samples": samples}
     for axis in AXES:
         for name in METRIC_NAMES:  # a metric the run's law has not (a funnel's): NaN here
-            row[f"{axis}.{name}"] = float(result.metrics[axis].get(name, math.nan))
+            row[f"{axis}.{name}"] = float(metrics[axis].get(name, math.nan))
     return row
 
 
