@@ -126,12 +126,12 @@ def export_run(run: RecordedRun, fmt: ExportFormat, path: Path, force: bool = Fa
 def write_csv(run: RecordedRun, path: Path) -> None:
     """A header of the signal names, a line of their units, then one row per sample (floats as
     ``repr``)."""
-    columns = signals_of(run)
+    columns, units = signals_of(run), run.units
     rows = zip(*(column.tolist() for column in columns.values()), strict=True)
     with path.open("w", newline="") as file:
         writer = csv.writer(file)
         writer.writerow(columns)
-        writer.writerow(run.units[name] for name in columns)
+        writer.writerow(units[name] for name in columns)
         writer.writerows([repr(v) for v in row] for row in rows)
 
 
@@ -141,10 +141,10 @@ def write_parquet(run: RecordedRun, path: Path) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    columns = signals_of(run)
+    columns, units = signals_of(run), run.units
     schema = pa.schema(
         [
-            pa.field(name, pa.array(values[:0]).type, metadata={"unit": run.units[name]})
+            pa.field(name, pa.array(values[:0]).type, metadata={"unit": units[name]})
             for name, values in columns.items()
         ]
     )
@@ -175,9 +175,10 @@ def write_mat(run: RecordedRun, path: Path) -> None:
         "message": cells([e.message for e in run.events]),
         "data_json": cells([json.dumps(json_safe(dict(e.data))) for e in run.events]),
     }
+    columns, units = signals_of(run), run.units
     variables = {
-        **signals_of(run),
-        "units": {name: run.units[name] for name in signals_of(run)},
+        **columns,
+        "units": {name: units[name] for name in columns},
         "events": events,
         "config_json": run.config.model_dump_json(),
         "properties_json": json.dumps(json_safe(run.properties)),
